@@ -1,0 +1,243 @@
+"""Forward kinematics in JAX, in the Acclaim convention of SPEC.md.
+
+For bone b with parent p, axis rotation C_b (ASF ``axis``, applied in its
+order) and motion rotation M_b (AMC values, applied in the ``dof`` order)::
+
+    R_b = R_p · C_b · M_b · C_bᵀ,     end_b = start_b + R_b · direction_b · length_b
+
+A bone starts where its parent ends; the root's start and end are its position.
+
+:func:`build` turns a :class:`~hgp_ppl.acclaim.Skeleton` into a
+:class:`Kinematics` PyTree (arrays plus static topology), and
+:func:`joint_positions` / :func:`markers` are pure functions of that PyTree and
+a pose, safe under ``jit`` and ``vmap``.  Everything is in millimetres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .acclaim import Skeleton
+
+AXES = "xyz"
+
+#: The 15 markers of SPEC.md, in order, as (name, bone, "start" | "end").
+MARKERS: tuple[tuple[str, str, str], ...] = (
+    ("pelvis", "root", "end"),
+    ("lhip", "lfemur", "start"),
+    ("rhip", "rfemur", "start"),
+    ("lknee", "ltibia", "start"),
+    ("rknee", "rtibia", "start"),
+    ("lfoot", "lfoot", "start"),
+    ("rfoot", "rfoot", "start"),
+    ("neck", "lowerneck", "start"),
+    ("head", "head", "end"),
+    ("lshoulder", "lhumerus", "start"),
+    ("rshoulder", "rhumerus", "start"),
+    ("lelbow", "lradius", "start"),
+    ("relbow", "rradius", "start"),
+    ("lwrist", "lwrist", "start"),
+    ("rwrist", "rwrist", "start"),
+)
+MARKER_NAMES: tuple[str, ...] = tuple(m[0] for m in MARKERS)
+
+
+def rotation_matrix(angles_rad, order: str) -> np.ndarray:
+    """NumPy rotation for Euler ``angles_rad`` (x, y, z) applied in ``order``
+    (e.g. "XYZ": about x first, so R = Rz·Ry·Rx)."""
+    R = np.eye(3)
+    for axis in order.lower():
+        a = float(angles_rad[AXES.index(axis)])
+        c, s = np.cos(a), np.sin(a)
+        i, j = [k for k in range(3) if k != AXES.index(axis)]
+        E = np.eye(3)
+        E[i, i], E[i, j], E[j, i], E[j, j] = c, -s, s, c
+        R = E @ R
+    return R
+
+
+def _axis_generators(axis_ids: np.ndarray):
+    """For elementary rotations about axes ``axis_ids`` (any shape): the
+    projector e·eᵀ and the cross-product matrix [e]×, so that
+    R(θ) = E + cos θ (I − E) + sin θ K."""
+    e = np.eye(3)[axis_ids]  # (..., 3)
+    E = e[..., :, None] * e[..., None, :]
+    K = np.zeros(axis_ids.shape + (3, 3))
+    x, y, z = e[..., 0], e[..., 1], e[..., 2]
+    K[..., 0, 1], K[..., 0, 2] = -z, y
+    K[..., 1, 0], K[..., 1, 2] = z, -x
+    K[..., 2, 0], K[..., 2, 1] = -y, x
+    return E, K
+
+
+@dataclass(frozen=True)
+class Kinematics:
+    """Arrays for forward kinematics on one skeleton (a PyTree).
+
+    ``channel_names`` fixes the layout of the *channel vector*: every non-root
+    AMC value of the skeleton, bone by bone in skeleton order, dof by dof.
+    """
+
+    axis_rot: jax.Array  # (B, 3, 3) C_b
+    offset_mm: jax.Array  # (B, 3) direction_b · length_b in mm
+    slot_E: jax.Array  # (B, 3, 3, 3) generators of the three motion slots
+    slot_K: jax.Array
+    root_axis_rot: jax.Array  # (3, 3)
+    root_slot_E: jax.Array  # (3, 3, 3)
+    root_slot_K: jax.Array
+    root_offset_mm: jax.Array  # (3,) ASF root position
+    mm_per_unit: float = 1.0
+    radians_per_unit: float = 1.0
+    bone_names: tuple[str, ...] = ()
+    parents: tuple[int, ...] = ()  # index into bones, -1 for the root
+    slot_channels: tuple[tuple[int, ...], ...] = ()  # per bone 3 slots: channel index or -1
+    root_translation: tuple[int, ...] = ()  # root-vector index of tx, ty, tz (or -1)
+    root_slots: tuple[int, ...] = ()  # root-vector index per rotation slot or -1
+    channel_names: tuple[str, ...] = ()  # "bone.rx" ...
+
+    @property
+    def num_channels(self) -> int:
+        return len(self.channel_names)
+
+    def index(self, bone: str) -> int:
+        return self.bone_names.index(bone)
+
+    def point_index(self, bone: str, end: str) -> int:
+        """Row of :func:`joint_positions` holding ``bone``'s start or end."""
+        if bone == "root":
+            return 0
+        i = self.index(bone)
+        return (self.parents[i] + 1) if end == "start" else i + 1
+
+
+jax.tree_util.register_dataclass(
+    Kinematics,
+    data_fields=[
+        "axis_rot", "offset_mm", "slot_E", "slot_K",
+        "root_axis_rot", "root_slot_E", "root_slot_K", "root_offset_mm",
+    ],
+    meta_fields=[
+        "mm_per_unit", "radians_per_unit", "bone_names", "parents",
+        "slot_channels", "root_translation", "root_slots", "channel_names",
+    ],
+)
+
+
+def build(skeleton: Skeleton, bones: tuple[str, ...] | None = None) -> Kinematics:
+    """Kinematics for ``skeleton``; with ``bones``, only those bones and their
+    ancestors are computed (the channel layout stays the whole skeleton's)."""
+    deg = np.pi / 180.0 if skeleton.angle_unit == "deg" else 1.0
+    channel_names, channel_of = [], {}
+    for b in skeleton.bones:
+        for d in b.dofs:
+            channel_of[(b.name, d)] = len(channel_names)
+            channel_names.append(f"{b.name}.{d}")
+    keep = list(skeleton.bone_names)
+    if bones is not None:
+        needed = set()
+        for name in bones:
+            while name != "root":
+                needed.add(name)
+                name = skeleton.bone(name).parent
+        keep = [n for n in skeleton.bone_names if n in needed]
+    index = {n: i for i, n in enumerate(keep)}
+    parents, slots, axis_ids, rots, offsets = [], [], [], [], []
+    for n in keep:
+        b = skeleton.bone(n)
+        parents.append(-1 if b.parent == "root" else index[b.parent])
+        # Slots in application order; absent slots get angle 0 (identity).
+        slot = [channel_of[(n, d)] for d in b.dofs] + [-1] * (3 - len(b.dofs))
+        ax = [AXES.index(d[1]) for d in b.dofs] + [0] * (3 - len(b.dofs))
+        slots.append(tuple(slot))
+        axis_ids.append(ax)
+        rots.append(rotation_matrix(np.asarray(b.axis) * deg, b.axis_order))
+        offsets.append(np.asarray(b.direction) * b.length * skeleton.mm_per_unit)
+    E, K = _axis_generators(np.asarray(axis_ids, dtype=int).reshape(len(keep), 3))
+    order = skeleton.root_order
+    trans = tuple(order.index(t) if t in order else -1 for t in ("tx", "ty", "tz"))
+    root_rot = [c for c in order if c.startswith("r")]
+    root_slots = tuple(order.index(c) for c in root_rot) + (-1,) * (3 - len(root_rot))
+    rE, rK = _axis_generators(np.asarray([AXES.index(c[1]) for c in root_rot] + [0] * (3 - len(root_rot))))
+    f = jnp.asarray
+    return Kinematics(
+        axis_rot=f(np.asarray(rots).reshape(len(keep), 3, 3)),
+        offset_mm=f(np.asarray(offsets).reshape(len(keep), 3)),
+        slot_E=f(E),
+        slot_K=f(K),
+        root_axis_rot=f(rotation_matrix(np.asarray(skeleton.root_orientation) * deg, skeleton.root_axis_order)),
+        root_slot_E=f(rE),
+        root_slot_K=f(rK),
+        root_offset_mm=f(np.asarray(skeleton.root_position) * skeleton.mm_per_unit),
+        mm_per_unit=float(skeleton.mm_per_unit),
+        radians_per_unit=float(deg),
+        bone_names=tuple(keep),
+        parents=tuple(parents),
+        slot_channels=tuple(slots),
+        root_translation=trans,
+        root_slots=root_slots,
+        channel_names=tuple(channel_names),
+    )
+
+
+def _gather(values, indices):
+    """values[indices] with -1 meaning 0 (static indices)."""
+    idx = np.asarray(indices)
+    safe = np.where(idx < 0, 0, idx)
+    return jnp.where(jnp.asarray(idx >= 0), values[..., safe], 0.0)
+
+
+def _elementary(E, K, theta):
+    c, s = jnp.cos(theta)[..., None, None], jnp.sin(theta)[..., None, None]
+    return E + c * (jnp.eye(3) - E) + s * K
+
+
+def joint_positions(kin: Kinematics, channels, root=None):
+    """Joint positions (mm) for one pose: row 0 is the root, row 1 + i the end
+    of bone ``kin.bone_names[i]``.
+
+    ``channels``: the channel vector (``kin.channel_names``), in the skeleton's
+    angle unit.  ``root``: the AMC root values in the ASF root order (skeleton
+    units and angle unit), or None for zero translation and rotation.
+    """
+    channels = jnp.asarray(channels)
+    theta = _gather(channels, kin.slot_channels) * kin.radians_per_unit  # (B, 3)
+    slot_R = _elementary(kin.slot_E, kin.slot_K, theta)  # (B, 3, 3, 3)
+    M = slot_R[:, 2] @ slot_R[:, 1] @ slot_R[:, 0]
+    C = kin.axis_rot
+    local = C @ M @ jnp.swapaxes(C, -1, -2)
+    if root is None:
+        R_root = kin.root_axis_rot @ kin.root_axis_rot.T
+        origin = kin.root_offset_mm
+    else:
+        root = jnp.asarray(root)
+        rt = _gather(root, kin.root_slots) * kin.radians_per_unit
+        rR = _elementary(kin.root_slot_E, kin.root_slot_K, rt)
+        Cr = kin.root_axis_rot
+        R_root = Cr @ (rR[2] @ rR[1] @ rR[0]) @ Cr.T
+        origin = kin.root_offset_mm + _gather(root, kin.root_translation) * kin.mm_per_unit
+    rotations, ends = [], []
+    for i, p in enumerate(kin.parents):
+        Rp, start = (R_root, origin) if p < 0 else (rotations[p], ends[p])
+        R = Rp @ local[i]
+        rotations.append(R)
+        ends.append(start + R @ kin.offset_mm[i])
+    return jnp.stack([origin] + ends)
+
+
+def marker_rows(kin: Kinematics, markers=MARKERS) -> tuple[int, ...]:
+    return tuple(kin.point_index(bone, end) for _, bone, end in markers)
+
+
+def markers(kin: Kinematics, channels, root=None):
+    """The 15 SPEC markers (15, 3) in mm for one pose (see :func:`joint_positions`)."""
+    rows = np.asarray(marker_rows(kin))
+    return joint_positions(kin, channels, root)[rows]
+
+
+def build_markers(skeleton: Skeleton) -> Kinematics:
+    """Kinematics pruned to the bones the 15 markers need (faster)."""
+    return build(skeleton, tuple(b for _, b, e in MARKERS if b != "root"))
