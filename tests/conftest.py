@@ -1,0 +1,41 @@
+"""Shared fixtures: the real CMU data directory and session-wide parsed data."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "cmu"
+
+
+def _data_dir() -> Path:
+    return Path(os.environ.get("HGP_PPL_DATA_DIR") or DEFAULT_DATA)
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    d = _data_dir()
+    if not (d / "35" / "35.asf").is_file():
+        pytest.fail(f"CMU data not found in {d}; set HGP_PPL_DATA_DIR")
+    return d
+
+
+@pytest.fixture(scope="session")
+def bvh_dir(data_dir) -> Path:
+    return data_dir.parent / "cmu-bvh-excerpts"
+
+
+@pytest.fixture(scope="session")
+def skel35(data_dir):
+    from hgp_ppl import load_skeleton
+
+    return load_skeleton("35", data_dir=data_dir)
+
+
+@pytest.fixture(scope="session")
+def walk35(data_dir):
+    from hgp_ppl import load_trial
+
+    return load_trial("35_01", range(1, 358, 4), data_dir=data_dir)
