@@ -51,12 +51,10 @@ def rotation_matrix(angles_rad, order: str) -> np.ndarray:
     (e.g. "XYZ": about x first, so R = Rz·Ry·Rx)."""
     R = np.eye(3)
     for axis in order.lower():
-        a = float(angles_rad[AXES.index(axis)])
-        c, s = np.cos(a), np.sin(a)
-        i, j = [k for k in range(3) if k != AXES.index(axis)]
-        E = np.eye(3)
-        E[i, i], E[i, j], E[j, i], E[j, j] = c, -s, s, c
-        R = E @ R
+        k = AXES.index(axis)
+        E, K = _axis_generators(np.asarray(k))
+        a = float(angles_rad[k])
+        R = (E + np.cos(a) * (np.eye(3) - E) + np.sin(a) * K) @ R
     return R
 
 
