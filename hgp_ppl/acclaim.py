@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,6 +20,8 @@ import numpy as np
 from .errors import ParseError
 
 MM_PER_INCH = 25.4
+_INTEGER = re.compile(r"-?[0-9]+")  # ASCII digits only: int() rejects some str.isdigit() characters
+_MAX_FRAME = 2**63 - 1  # frame numbers are stored as int64
 ROTATION_DOFS = ("rx", "ry", "rz")
 ROOT_CHANNELS = ("tx", "ty", "tz", "rx", "ry", "rz")
 
@@ -154,7 +157,10 @@ def parse_asf(source: str | os.PathLike, text: str | None = None) -> Skeleton:
         if line.startswith(":"):
             if bone is not None:
                 raise ParseError(path, ln, f"expected 'end' closing bone {bone.get('name', '?')!r}")
-            key, *rest = line[1:].split(None, 1)
+            parts = line[1:].split(None, 1)
+            if not parts:
+                raise ParseError(path, ln, "expected a section name after ':'")
+            key, *rest = parts
             key = key.lower()
             if key not in _ASF_SECTIONS:
                 raise ParseError(path, ln, f"unknown section ':{key}'")
@@ -223,7 +229,7 @@ def parse_asf(source: str | os.PathLike, text: str | None = None) -> Skeleton:
                 raise ParseError(path, ln, f"bone field {k!r} given twice")
             args = tokens[1:]
             if k == "id":
-                if len(args) != 1 or not args[0].lstrip("-").isdigit():
+                if len(args) != 1 or not _INTEGER.fullmatch(args[0]):
                     raise ParseError(path, ln, "expected an integer bone id")
                 bone["id"] = int(args[0])
             elif k == "name":
@@ -447,9 +453,11 @@ def parse_amc(
                 raise ParseError(path, ln, f"unknown header keyword {line!r}")
             continue
         tokens = line.split()
-        if len(tokens) == 1 and tokens[0].isdigit():
+        if len(tokens) == 1 and tokens[0].isascii() and tokens[0].isdigit():
             close_frame()
             number = int(tokens[0])
+            if number > _MAX_FRAME:
+                raise ParseError(path, ln, f"frame number {tokens[0]} is too large")
             if numbers and number <= numbers[-1]:
                 raise ParseError(path, ln, f"expected a frame number above {numbers[-1]}, got {number}")
             numbers.append(number)
