@@ -11,6 +11,7 @@ downloaded from the CMU database (``$HGP_PPL_CMU_URL``, default
 
 from __future__ import annotations
 
+import http.client
 import os
 import re
 import tempfile
@@ -59,6 +60,8 @@ def _download(url: str, dest: Path) -> None:
             payload = resp.read()
     except urllib.error.HTTPError as err:
         raise DataError(f"download of {url} failed: HTTP {err.code} {err.reason}") from None
+    except http.client.HTTPException as err:  # cut off mid-transfer (IncompleteRead), bad reply
+        raise DataError(f"download of {url} failed: {err!r}") from None
     except (urllib.error.URLError, OSError) as err:
         reason = getattr(err, "reason", err)
         raise DataError(

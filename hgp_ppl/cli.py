@@ -1,0 +1,143 @@
+"""The ``hgp-ppl`` command line.
+
+Each subcommand is two functions, ``configure_NAME(parser)`` (its arguments)
+and ``run_NAME(args) -> int`` (the work), and one row of :data:`COMMANDS`.  To
+add a subcommand, write those two functions (here or in their own module) and
+add the row; shared options and error handling live in :mod:`hgp_ppl.cli_util`.
+
+``hgp-ppl markers --asf 35.asf --amc 35_01.amc --frames 1:20:4``
+    The 15 SPEC markers (mm) of each frame, as recorded (root translation and
+    rotation included), as JSON or CSV.
+
+Bad input exits with status 2 and one line on stderr; see :mod:`hgp_ppl.cli_util`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from . import __version__, kinematics
+from .acclaim import Motion, Skeleton, parse_amc, parse_asf
+from .cli_util import (
+    PROG,
+    ArgumentParser,
+    UsageError,
+    add_data_dir,
+    frames_arg,
+    output_stream,
+    report,
+    resolve_skeleton,
+    run_guarded,
+)
+from .pose import motion_channels, motion_root
+
+
+class Command(NamedTuple):
+    help: str
+    configure: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int | None]
+
+
+# ---------------------------------------------------------------- markers
+
+#: Markers of a batch of frames: (kin, channels (F, C), root (F, R)) -> (F, 15, 3) mm.
+_markers_batch = jax.jit(jax.vmap(kinematics.markers, in_axes=(None, 0, 0)))
+
+
+def render_markers(skeleton: Skeleton, motion: Motion) -> np.ndarray:
+    """The 15 markers (frames, 15, 3) in mm of every frame of ``motion`` on
+    ``skeleton``, root translation and rotation included."""
+    kin = kinematics.build_markers(skeleton)
+    channels = motion_channels(skeleton, motion)
+    root = motion_root(skeleton, motion)
+    return np.asarray(_markers_batch(kin, channels, root), dtype=np.float64)
+
+
+def configure_markers(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--asf", required=True, metavar="FILE", help="the skeleton the AMC was recorded on")
+    p.add_argument("--amc", required=True, metavar="FILE", help="the motion")
+    p.add_argument(
+        "--skeleton", metavar="ASF|SUBJECT",
+        help="render on this skeleton instead: an .asf path or a CMU subject id such as 35 "
+        "(looked up in --data-dir); default the --asf skeleton",
+    )
+    p.add_argument(
+        "--frames", type=frames_arg, metavar="START:STOP[:STEP]",
+        help="AMC frame numbers START <= n < STOP, every STEP-th (default: every frame in the file); "
+        "a frame number the file lacks is an error",
+    )
+    p.add_argument(
+        "--format", choices=("json", "csv"), default="json",
+        help="json: {markers, frames, positions_mm, skeleton}; csv: one row per frame and marker, "
+        "columns frame,marker,x_mm,y_mm,z_mm (default json)",
+    )
+    p.add_argument("--out", metavar="FILE", help="write here instead of stdout")
+    add_data_dir(p)
+
+
+def run_markers(args: argparse.Namespace) -> int:
+    source = parse_asf(args.asf)
+    motion = parse_amc(args.amc, source)
+    if args.frames is not None:
+        motion = motion.select(args.frames)
+    target = source if args.skeleton is None else resolve_skeleton(args.skeleton, data_dir=args.data_dir)
+    positions_mm = np.round(render_markers(target, motion), 4)
+    frames = [int(n) for n in motion.frame_numbers]
+    if args.format == "json":
+        text = json.dumps({
+            "markers": list(kinematics.MARKER_NAMES),
+            "frames": frames,
+            "positions_mm": positions_mm.tolist(),
+            "skeleton": str(target.path),
+        }) + "\n"
+    else:
+        rows = ["frame,marker,x_mm,y_mm,z_mm"]
+        for n, frame in zip(frames, positions_mm):
+            rows.extend(f"{n},{name},{x:.4f},{y:.4f},{z:.4f}"
+                        for name, (x, y, z) in zip(kinematics.MARKER_NAMES, frame))
+        text = "\n".join(rows) + "\n"
+    with output_stream(args.out) as fh:  # opened only once everything is computed
+        fh.write(text)
+    return 0
+
+
+# ---------------------------------------------------------------- the table
+
+#: Subcommands: name -> Command(help, configure, run).
+COMMANDS: dict[str, Command] = {
+    "markers": Command("the 15 markers (mm) of AMC frames, as JSON or CSV", configure_markers, run_markers),
+}
+
+
+def build_parser() -> ArgumentParser:
+    parser = ArgumentParser(prog=PROG, description="3D human pose estimation with the hierarchical GP-LVM.")
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, cmd in COMMANDS.items():
+        p = sub.add_parser(name, help=cmd.help, description=cmd.help)
+        cmd.configure(p)
+        p.set_defaults(_run=cmd.run, _prog=f"{PROG} {name}")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``hgp-ppl`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as err:
+        return report(err.prog, err)
+    except SystemExit as done:  # --help, --version
+        return done.code if isinstance(done.code, int) else (0 if done.code is None else 2)
+    return run_guarded(args._run, args, prog=args._prog)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,158 @@
+"""Conventions every ``hgp-ppl`` subcommand shares.
+
+* Bad input is exit status 2 with one line on stderr,
+  ``hgp-ppl CMD: error: WHAT``, and no traceback: a malformed file
+  (:class:`~hgp_ppl.errors.ParseError`), a request the data cannot meet
+  (:class:`~hgp_ppl.errors.DataError`), a file that cannot be read or written
+  (:class:`OSError`) or a bad command line (:class:`UsageError`).  Anything else
+  is a bug and keeps its traceback.
+* ``--data-dir DIR`` (:func:`add_data_dir`) overrides ``$HGP_PPL_DATA_DIR``.
+* Frames are addressed by AMC frame number: ``--frames START:STOP[:STEP]``
+  (:func:`frames_arg`) and trial specs ``TRIAL[:START:STOP[:STEP]]``
+  (:func:`trial_spec_arg`), both ``START <= n < STOP``.
+* A skeleton is given as a CMU subject id (``35``) or a path to an ASF
+  (:func:`resolve_skeleton`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import TextIO
+
+from .acclaim import Skeleton, parse_asf
+from .data import Trial, load_skeleton, load_trial, parse_frames, parse_trial_spec
+from .errors import DataError, ParseError
+
+PROG = "hgp-ppl"
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2
+
+
+class UsageError(Exception):
+    """A bad command line; ``str(err)`` is the one-line message, ``prog`` the
+    (sub)command whose arguments were wrong."""
+
+    def __init__(self, message: str, prog: str = PROG):
+        super().__init__(message)
+        self.prog = prog
+
+
+#: What a subcommand may raise for bad input (exit status 2, one line).
+BAD_INPUT: tuple[type[BaseException], ...] = (ParseError, DataError, OSError, UsageError)
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse that raises :class:`UsageError` instead of printing the usage
+    block and exiting, so that every error is one line (see :func:`run_guarded`)."""
+
+    def error(self, message: str):
+        raise UsageError(f"{message} (see '{self.prog} --help')", prog=self.prog)
+
+
+def one_line(err: BaseException) -> str:
+    """A single-line description of ``err``."""
+    if isinstance(err, OSError) and not isinstance(err, (ParseError, DataError)):
+        text = err.strerror or str(err)
+        if err.filename is not None:
+            text = f"{err.filename}: {text}"
+    else:
+        text = str(err)
+    return " ".join(text.split()) or type(err).__name__
+
+
+def report(prog: str, err: BaseException, stream: TextIO | None = None) -> int:
+    """Print ``prog: error: ...`` on one line and return :data:`EXIT_BAD_INPUT`."""
+    print(f"{prog}: error: {one_line(err)}", file=stream or sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def run_guarded(fn: Callable[[argparse.Namespace], int | None], args: argparse.Namespace,
+                *, prog: str = PROG) -> int:
+    """Run a subcommand; bad input (:data:`BAD_INPUT`) becomes exit status 2 and
+    one line on stderr."""
+    try:
+        code = fn(args)
+    except BAD_INPUT as err:
+        return report(prog, err)
+    return EXIT_OK if code is None else int(code)
+
+
+# ---------------------------------------------------------------- argument types
+
+
+def _typed(parse: Callable[[str], object]) -> Callable[[str], object]:
+    """An argparse ``type=`` from a parser raising DataError: argparse then
+    reports our message, not a generic "invalid value"."""
+
+    def convert(text: str):
+        try:
+            return parse(text)
+        except (DataError, ParseError) as err:
+            raise argparse.ArgumentTypeError(one_line(err)) from None
+
+    convert.__name__ = getattr(parse, "__name__", "value")
+    return convert
+
+
+#: ``--frames START:STOP[:STEP]`` -> ``range`` of AMC frame numbers.
+frames_arg = _typed(parse_frames)
+
+#: ``TRIAL[:START:STOP[:STEP]]`` -> ``(trial, range | None)``, as in SPEC.md.
+trial_spec_arg = _typed(parse_trial_spec)
+
+
+def existing_dir(text: str) -> Path:
+    """argparse type: a directory that exists."""
+    path = Path(text)
+    if not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: no such directory")
+    return path
+
+
+def add_data_dir(parser: argparse.ArgumentParser) -> None:
+    """The shared ``--data-dir DIR`` option (``args.data_dir``, None if absent)."""
+    parser.add_argument(
+        "--data-dir", type=existing_dir, default=None, metavar="DIR",
+        help="folder holding SS/SS.asf and SS/SS_NAME.amc (default: $HGP_PPL_DATA_DIR, "
+        "then the download cache)",
+    )
+
+
+# ---------------------------------------------------------------- resolving data
+
+
+def resolve_skeleton(value: str | os.PathLike, *, data_dir=None) -> Skeleton:
+    """A skeleton from a CMU subject id (``"35"``, looked up with
+    :func:`~hgp_ppl.data.load_skeleton`) or a path to an ASF file."""
+    text = str(value)
+    if text.isdigit():
+        return load_skeleton(text, data_dir=data_dir)
+    path = Path(text)
+    if not path.is_file():
+        raise DataError(f"{text}: no such skeleton file (expected an .asf path or a subject id such as 35)")
+    return parse_asf(path)
+
+
+def load_trial_spec(spec: tuple[str, range | None] | str, *, skeleton=None, data_dir=None) -> Trial:
+    """The frames of a trial spec (as parsed by :data:`trial_spec_arg`, or its
+    text), rendered on ``skeleton`` (subject id, path or Skeleton)."""
+    trial, frames = parse_trial_spec(spec) if isinstance(spec, str) else spec
+    if skeleton is not None and not isinstance(skeleton, Skeleton):
+        skeleton = resolve_skeleton(skeleton, data_dir=data_dir)
+    return load_trial(trial, frames, skeleton=skeleton, data_dir=data_dir)
+
+
+@contextlib.contextmanager
+def output_stream(path: str | os.PathLike | None) -> Iterator[TextIO]:
+    """``path`` opened for writing text, or stdout when ``path`` is None or ``-``."""
+    if path is None or str(path) == "-":
+        yield sys.stdout
+        sys.stdout.flush()
+        return
+    with open(path, "w", encoding="utf-8", newline="") as fh:
+        yield fh
