@@ -82,7 +82,7 @@ class Kinematics:
 
     axis_rot: jax.Array  # (B, 3, 3) C_b
     offset_mm: jax.Array  # (B, 3) direction_b · length_b in mm
-    slot_E: jax.Array  # (B, 3, 3, 3) generators of the three motion slots
+    slot_E: jax.Array  # (B, 3, 3, 3) generators of the three motion slots, conjugated by C_b
     slot_K: jax.Array
     root_axis_rot: jax.Array  # (3, 3)
     root_slot_E: jax.Array  # (3, 3, 3)
@@ -161,11 +161,14 @@ def build(skeleton: Skeleton, bones: tuple[str, ...] | None = None) -> Kinematic
     root_slots = tuple(order.index(c) for c in root_rot) + (-1,) * (3 - len(root_rot))
     rE, rK = _axis_generators(np.asarray([AXES.index(c[1]) for c in root_rot] + [0] * (3 - len(root_rot))))
     f = jnp.asarray
+    rots_np = np.asarray(rots).reshape(len(keep), 3, 3)
     return Kinematics(
         axis_rot=f(np.asarray(rots).reshape(len(keep), 3, 3)),
         offset_mm=f(np.asarray(offsets).reshape(len(keep), 3)),
-        slot_E=f(E),
-        slot_K=f(K),
+        # C·R(θ)·Cᵀ = C E Cᵀ + cos θ (I − C E Cᵀ) + sin θ C K Cᵀ: conjugating the
+        # generators once here saves two matrix products per bone and pose.
+        slot_E=f(np.einsum("bij,bsjk,blk->bsil", rots_np, E, rots_np)),
+        slot_K=f(np.einsum("bij,bsjk,blk->bsil", rots_np, K, rots_np)),
         root_axis_rot=f(rotation_matrix(np.asarray(skeleton.root_orientation) * deg, skeleton.root_axis_order)),
         root_slot_E=f(rE),
         root_slot_K=f(rK),
@@ -204,9 +207,7 @@ def joint_positions(kin: Kinematics, channels, root=None):
     channels = jnp.asarray(channels)
     theta = _gather(channels, kin.slot_channels) * kin.radians_per_unit  # (B, 3)
     slot_R = _elementary(kin.slot_E, kin.slot_K, theta)  # (B, 3, 3, 3)
-    M = slot_R[:, 2] @ slot_R[:, 1] @ slot_R[:, 0]
-    C = kin.axis_rot
-    local = C @ M @ jnp.swapaxes(C, -1, -2)
+    local = slot_R[:, 2] @ slot_R[:, 1] @ slot_R[:, 0]  # C_b M_b C_bᵀ
     if root is None:
         R_root = kin.root_axis_rot @ kin.root_axis_rot.T
         origin = kin.root_offset_mm

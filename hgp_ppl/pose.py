@@ -104,20 +104,22 @@ def poses_from_motion(skeleton: Skeleton, motion: Motion, layout: PoseLayout | N
     return motion_channels(skeleton, motion)[:, np.asarray(layout.kinematic_index)]
 
 
-def markers_moved_by(layout: PoseLayout, skeleton: Skeleton) -> dict[str, tuple[str, ...]]:
-    """For each leaf, the markers whose position depends on its channels."""
+def markers_moved_by(leaf_bones: dict[str, tuple[str, ...]], skeleton: Skeleton) -> dict[str, tuple[str, ...]]:
+    """For each leaf (``{leaf: bones}``), the markers whose position depends on
+    the rotation of one of its bones."""
     out = {}
-    for leaf, idx in layout.leaves.items():
-        bones = {layout.channel_names[i].split(".")[0] for i in idx}
+    for leaf, bones in leaf_bones.items():
         moved = []
         for name, bone, end in MARKERS:
-            chain = [bone] if (end == "end" and bone != "root") else []
+            # A marker at a bone's start moves with that bone's ancestors; at its
+            # end, with the bone itself too.
+            chain = {bone} if (end == "end" and bone != "root") else set()
             b = bone
             while b != "root":
                 b = skeleton.bone(b).parent
                 if b != "root":
-                    chain.append(b)
-            if bones & set(chain):
+                    chain.add(b)
+            if set(bones) & chain:
                 moved.append(name)
         out[leaf] = tuple(moved)
     return out

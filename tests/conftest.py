@@ -39,3 +39,29 @@ def walk35(data_dir):
     from hgp_ppl import load_trial
 
     return load_trial("35_01", range(1, 358, 4), data_dir=data_dir)
+
+
+#: The two §5.1 training cycles (SPEC.md), 40 frames each.
+TRAIN_SPECS = ("86_07:2052:2212:4", "91_26:1288:1448:4")
+
+
+@pytest.fixture(scope="session")
+def train_trials(data_dir):
+    from hgp_ppl.training import load_training_trials
+
+    return load_training_trials(TRAIN_SPECS, skeleton="35", data_dir=data_dir)
+
+
+@pytest.fixture(scope="session")
+def trained(train_trials):
+    """One small H-GPLVM for the whole session (fewer iterations than the default)."""
+    from hgp_ppl.training import FitConfig, fit
+
+    return fit(train_trials, config=FitConfig(iterations=200), progress=False)
+
+
+@pytest.fixture(scope="session")
+def model(trained, train_trials):
+    from hgp_ppl.model import HGPLVM
+
+    return HGPLVM(trained, train_trials[0].skeleton)

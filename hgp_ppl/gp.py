@@ -1,0 +1,82 @@
+"""One GP node: outputs ``Y`` (N, D) as D independent GPs over latent inputs ``X`` (N, q).
+
+The kernel is RBF + bias + white (:mod:`hgp_ppl.kernels`).  Outputs are
+centred by the caller (a node's mean is part of the model, not of the GP).
+Cholesky factorisations add a small jitter on top of the white noise, so
+duplicate or near-duplicate latent points never give a NaN.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+
+from .kernels import RBFBiasParams, rbf_bias, rbf_bias_diag
+
+JITTER = 1e-6
+LOG_2PI = float(jnp.log(2.0 * jnp.pi))
+
+
+def noise_variance(params: RBFBiasParams):
+    return jnp.exp(params.log_noise)
+
+
+def gram(params: RBFBiasParams, X):
+    """K(X, X) + (β⁻¹ + jitter) I."""
+    n = X.shape[0]
+    return rbf_bias(params, X, X) + (noise_variance(params) + JITTER) * jnp.eye(n, dtype=X.dtype)
+
+
+def log_marginal_likelihood(params: RBFBiasParams, X, Y):
+    """log p(Y | X) = Σ_d log N(Y[:, d] | 0, K)."""
+    n, d = Y.shape
+    L = jnp.linalg.cholesky(gram(params, X))
+    alpha = jsl.cho_solve((L, True), Y)
+    return -0.5 * jnp.sum(Y * alpha) - d * jnp.sum(jnp.log(jnp.diag(L))) - 0.5 * n * d * LOG_2PI
+
+
+class Posterior(NamedTuple):
+    """What prediction needs, precomputed once after training (a PyTree).
+
+    ``mean + scale ⊙ (k*ᵀ alpha)`` is the predictive mean; the predictive
+    variance of output d is ``scale_d² · (k** − ‖L⁻¹ k*‖²)`` (plus
+    ``scale_d² β⁻¹`` with the noise): the D outputs share one kernel.  The
+    inverse Cholesky factor ``L⁻¹`` (not ``K⁻¹``) keeps that difference
+    accurate in float32 when the noise is small.
+    """
+
+    params: RBFBiasParams
+    X: jnp.ndarray  # (N, q) training inputs
+    alpha: jnp.ndarray  # (N, D) K⁻¹ Y
+    L_inv: jnp.ndarray  # (N, N) inverse of the Cholesky factor of K
+    mean: jnp.ndarray  # (D,) output offset
+    scale: jnp.ndarray  # (D,) output scale
+
+
+def posterior(params: RBFBiasParams, X, Y, mean=None, scale=1.0) -> Posterior:
+    """Posterior of a node trained on centred, scaled outputs ``Y``."""
+    K = gram(params, X)
+    L = jnp.linalg.cholesky(K)
+    alpha = jsl.cho_solve((L, True), Y)
+    L_inv = jsl.solve_triangular(L, jnp.eye(X.shape[0], dtype=X.dtype), lower=True)
+    mean = jnp.zeros(Y.shape[1], X.dtype) if mean is None else jnp.asarray(mean)
+    scale = jnp.broadcast_to(jnp.asarray(scale, X.dtype), (Y.shape[1],))
+    return Posterior(params, X, alpha, L_inv, mean, scale)
+
+
+def predict(post: Posterior, x, *, include_noise: bool = True):
+    """Predictive mean (D,) and per-output variance (D,) at one latent point ``x`` (q,)."""
+    k = rbf_bias(post.params, x[None, :], post.X)[0]  # (N,)
+    mu = post.mean + post.scale * (k @ post.alpha)
+    v = post.L_inv @ k
+    var = rbf_bias_diag(post.params, x[None, :])[0] - v @ v
+    if include_noise:
+        var = var + noise_variance(post.params)
+    return mu, jnp.maximum(var, JITTER) * post.scale**2
+
+
+def predict_batch(post: Posterior, xs, *, include_noise: bool = True):
+    return jax.vmap(lambda x: predict(post, x, include_noise=include_noise))(xs)

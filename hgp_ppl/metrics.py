@@ -1,0 +1,32 @@
+"""Error measures of SPEC.md, in millimetres.
+
+- marker error of a pose: mean over the 15 markers of the Euclidean distance
+  to the ground-truth marker;
+- optimistic error: the smallest marker error over a particle set;
+- weighted error: Σₙ πₙ · marker error of particle n (normalised weights);
+- expected-pose error: the marker error of E[x] = Σₙ πₙ xₙ (joint-angle space).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def marker_error_mm(markers_mm, truth_mm, mask=None):
+    """Mean Euclidean distance (mm) over markers; ``(..., M, 3)`` -> ``(...)``."""
+    d = jnp.linalg.norm(jnp.asarray(markers_mm) - jnp.asarray(truth_mm), axis=-1)
+    if mask is None:
+        return d.mean(-1)
+    mask = jnp.asarray(mask, d.dtype)
+    return jnp.sum(d * mask, -1) / jnp.sum(mask)
+
+
+def particle_errors_mm(particle_markers, weights, expected_markers, truth_mm, mask=None):
+    """(optimistic, weighted, expected-pose) errors of one frame's particle set.
+
+    ``particle_markers`` (N, M, 3), ``weights`` (N,) (normalised here),
+    ``expected_markers`` (M, 3): the markers of the weighted mean pose.
+    """
+    errs = marker_error_mm(particle_markers, truth_mm[None], mask)
+    w = jnp.asarray(weights) / jnp.sum(weights)
+    return errs.min(), jnp.sum(w * errs), marker_error_mm(expected_markers, truth_mm, mask)

@@ -1,0 +1,303 @@
+"""Training the H-GPLVM: PCA initialisation bottom-up, then joint MAP.
+
+Follows §3 of the paper and what GPmat's ``demWalkRun1.m`` pins where the
+paper is silent:
+
+- leaves: RBF + bias + white kernels with learned noise, on pose channels
+  centred and scaled per channel by their standard deviation (channels that
+  do not vary keep scale 1);
+- inner nodes and roots: RBF kernels with a fixed, small white noise
+  (``inner_noise``) and a fixed negligible bias;
+- one root per activity, modelling only that activity's rows of its
+  children's latents, with a fixed periodic dynamics prior over the cycle's
+  phase ``t = 2π i / N`` (RBF-periodic, variance 1, inverse width 1, plus
+  white ``dynamics_noise``);
+- PCA initialisation: every latent space is the first ``q`` principal
+  components of its outputs, scaled to unit variance (GPmat's ``ppcaEmbed``);
+- then all latents and kernel parameters are optimised jointly with L-BFGS,
+  in float64 (SciPy's L-BFGS-B on a jitted objective and gradient).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .data import Trial
+from .errors import DataError
+from .gp import log_marginal_likelihood
+from .hierarchy import TreeSpec, cmu_tree
+from .kernels import RBFBiasParams, periodic_rbf
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    iterations: int = 1000  # GPmat's demWalkRun1 uses 1000
+    inner_noise: float = 1e-3  # fixed white noise of inner nodes and roots (GPmat: 1e-6)
+    inner_bias: float = 1e-6  # fixed, negligible
+    leaf_noise_init: float = 1e-2
+    dynamics_noise: float = 1e-5
+    dynamics_inverse_width: float = 1.0
+    dynamics_variance: float = 1.0
+    tolerance: float = 1e-9  # L-BFGS-B ftol: relative objective change that counts as converged
+    chunk: int = 25  # iterations between progress-bar postfix updates and callbacks
+    seed: int = 0
+    init_jitter: float = 1e-4  # seeded perturbation of the PCA initialisation (breaks ties)
+
+
+@dataclass
+class Activity:
+    """One training activity: its name, AMC frame numbers and rows in the stacked data."""
+
+    name: str
+    frame_numbers: np.ndarray
+    rows: tuple[int, int]  # [start, stop) in the stacked training frames
+
+
+@dataclass
+class TrainedHGPLVM:
+    """Everything a trained model is: plain NumPy arrays and a tree (saveable)."""
+
+    tree: TreeSpec
+    activities: list[Activity]
+    poses: np.ndarray  # (N, P) training poses, pose-vector order
+    leaf_channels: dict[str, np.ndarray]  # leaf -> pose-vector indices
+    leaf_mean: dict[str, np.ndarray]
+    leaf_scale: dict[str, np.ndarray]
+    latents: dict[str, np.ndarray]  # non-root node -> (N, q)
+    root_latents: list[np.ndarray]  # per activity (N_a, q)
+    kernels: dict[str, RBFBiasParams]  # non-root node -> params (NumPy leaves)
+    root_kernels: list[RBFBiasParams]
+    config: FitConfig
+    objective: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per iteration
+    converged: bool = False
+
+
+# ---------------------------------------------------------------- PCA
+
+
+def pca_embed(Y: np.ndarray, q: int) -> np.ndarray:
+    """First ``q`` principal components of ``Y``, each scaled to unit variance."""
+    Yc = Y - Y.mean(0)
+    U, S, _ = np.linalg.svd(Yc, full_matrices=False)
+    X = U[:, :q] * np.sqrt(Y.shape[0])
+    if X.shape[1] < q:  # fewer outputs than latent dims
+        X = np.concatenate([X, np.zeros((Y.shape[0], q - X.shape[1]))], axis=1)
+    # Fix the sign so the largest loading is positive: deterministic output.
+    signs = np.sign(X[np.argmax(np.abs(X), axis=0), np.arange(q)])
+    return X * np.where(signs == 0, 1.0, signs)
+
+
+# ---------------------------------------------------------------- training
+
+
+def _leaf_data(tree: TreeSpec, layout_names: tuple[str, ...], poses: np.ndarray):
+    channels, means, scales, Ys = {}, {}, {}, {}
+    for leaf, bones in tree.leaf_bones().items():
+        idx = np.array([i for i, n in enumerate(layout_names) if n.split(".")[0] in bones])
+        if idx.size == 0:
+            raise DataError(f"leaf {leaf!r}: its bones {bones} have no channels in the pose vector")
+        Y = poses[:, idx]
+        mu, sd = Y.mean(0), Y.std(0)
+        sd = np.where(sd < 1e-4, 1.0, sd)
+        channels[leaf], means[leaf], scales[leaf], Ys[leaf] = idx, mu, sd, (Y - mu) / sd
+    return channels, means, scales, Ys
+
+
+def _initial_latents(tree: TreeSpec, leaf_Y, activity_rows, q_of, rng, jitter):
+    latents: dict[str, np.ndarray] = {}
+    for name in reversed(tree.names):  # bottom-up
+        if name == tree.root:
+            continue
+        if tree.is_leaf(name):
+            Y = leaf_Y[name]
+        else:
+            Y = np.concatenate([latents[c] for c in tree.children(name)], axis=1)
+        latents[name] = pca_embed(Y, q_of[name]) + jitter * rng.standard_normal((Y.shape[0], q_of[name]))
+    Yroot = np.concatenate([latents[c] for c in tree.children(tree.root)], axis=1)
+    roots = [
+        pca_embed(Yroot[a:b], q_of[tree.root]) + jitter * rng.standard_normal((b - a, q_of[tree.root]))
+        for a, b in activity_rows
+    ]
+    return latents, roots
+
+
+def _log(v):
+    return np.log(np.asarray(v, dtype=np.float64))
+
+
+def fit(
+    trials: list[Trial],
+    *,
+    tree: TreeSpec | None = None,
+    config: FitConfig | None = None,
+    progress: bool = True,
+    callback=None,
+) -> TrainedHGPLVM:
+    """Train an H-GPLVM with one root per trial (activity) in ``trials``.
+
+    All trials must be rendered on the same skeleton.  ``callback(iteration,
+    objective)`` is called after every chunk of iterations.  Deterministic
+    given ``config.seed``.
+    """
+    config = config or FitConfig()
+    tree = tree or cmu_tree()
+    if not trials:
+        raise DataError("fit: no training trials given")
+    names = trials[0].layout.channel_names
+    for t in trials[1:]:
+        if t.layout.channel_names != names:
+            raise DataError(f"fit: trial {t.name} has a different pose layout from {trials[0].name}")
+    poses = np.concatenate([t.poses for t in trials], axis=0).astype(np.float64)
+    activities, start = [], 0
+    for t in trials:
+        if len(t) < 3:
+            raise DataError(f"fit: trial {t.name} has {len(t)} frames; need at least 3")
+        activities.append(Activity(t.name, np.asarray(t.frame_numbers), (start, start + len(t))))
+        start += len(t)
+    channels, means, scales, leaf_Y = _leaf_data(tree, names, poses)
+    q_of = {n.name: n.latent_dim for n in tree.nodes}
+    rng = np.random.default_rng(config.seed)
+    latents, roots = _initial_latents(tree, leaf_Y, [a.rows for a in activities], q_of, rng, config.init_jitter)
+
+    def init_kernel(leaf: bool) -> RBFBiasParams:
+        if leaf:
+            return RBFBiasParams(_log(1.0), _log(1.0), _log(0.1), _log(config.leaf_noise_init))
+        return RBFBiasParams(_log(1.0), _log(1.0), _log(config.inner_bias), _log(config.inner_noise))
+
+    kernels = {n: init_kernel(tree.is_leaf(n)) for n in tree.names if n != tree.root}
+    root_kernels = [init_kernel(False) for _ in activities]
+
+    with jax.enable_x64(True):
+        history, converged, (latents, roots, kernels, root_kernels) = _optimise(
+            tree, config, activities, leaf_Y, latents, roots, kernels, root_kernels, progress, callback
+        )
+    return TrainedHGPLVM(
+        tree=tree,
+        activities=activities,
+        poses=poses,
+        leaf_channels=channels,
+        leaf_mean=means,
+        leaf_scale=scales,
+        latents=latents,
+        root_latents=roots,
+        kernels=kernels,
+        root_kernels=root_kernels,
+        config=config,
+        objective=history,
+        converged=converged,
+    )
+
+
+def load_training_trials(specs, *, skeleton="35", data_dir=None) -> list[Trial]:
+    """One :class:`Trial` per ``TRIAL:START:STOP:STEP`` spec, on ``skeleton``."""
+    from .data import load_trial, parse_trial_spec
+
+    trials = []
+    for spec in specs:
+        name, frames = parse_trial_spec(spec)
+        trials.append(load_trial(name, frames, skeleton=skeleton, data_dir=data_dir))
+    return trials
+
+
+def fixed_inner(p: RBFBiasParams, config: FitConfig) -> RBFBiasParams:
+    """Inner-node kernel parameters with the fixed noise and bias put back."""
+    return p._replace(log_bias=jnp.log(config.inner_bias), log_noise=jnp.log(config.inner_noise))
+
+
+def dynamics_covariance(n: int, config: FitConfig):
+    t = jnp.linspace(0.0, 2.0 * jnp.pi, n + 1)[:-1]
+    # GPmat's rbfperiodic, σ² exp(−2γ sin²((t − t')/2)), is periodic_rbf with ℓ² = 1/γ.
+    K = periodic_rbf(t, t, variance=config.dynamics_variance,
+                     lengthscale=1.0 / np.sqrt(config.dynamics_inverse_width))
+    return K + config.dynamics_noise * jnp.eye(n)
+
+
+def negative_log_posterior(params, *, tree: TreeSpec, config: FitConfig, activities, leaf_Y, dyn_chol):
+    """The MAP objective: −[Σ_nodes log p(outputs | latents) + Σ_roots log p_dyn(X_root)]."""
+    latents, roots, kernels, root_kernels = params
+    total = 0.0
+    for name in tree.names:
+        if name == tree.root:
+            continue
+        if tree.is_leaf(name):
+            Y, p = leaf_Y[name], kernels[name]
+        else:
+            Y = jnp.concatenate([latents[c] for c in tree.children(name)], axis=1)
+            Y, p = Y - Y.mean(0), fixed_inner(kernels[name], config)
+        total = total + log_marginal_likelihood(p, latents[name], Y)
+    Yroot = jnp.concatenate([latents[c] for c in tree.children(tree.root)], axis=1)
+    for a, act in enumerate(activities):
+        lo, hi = act.rows
+        Y = Yroot[lo:hi] - Yroot[lo:hi].mean(0)
+        X = roots[a]
+        total = total + log_marginal_likelihood(fixed_inner(root_kernels[a], config), X, Y)
+        L = dyn_chol[a]
+        alpha = jax.scipy.linalg.cho_solve((L, True), X)
+        total = total - 0.5 * jnp.sum(X * alpha) - X.shape[1] * jnp.sum(jnp.log(jnp.diag(L)))
+    return -total
+
+
+def _optimise(tree, config, activities, leaf_Y, latents, roots, kernels, root_kernels, progress, callback):
+    """L-BFGS (SciPy's L-BFGS-B) on the jitted float64 objective and gradient."""
+    import scipy.optimize
+    from jax.flatten_util import ravel_pytree
+    from tqdm.auto import tqdm
+
+    as64 = lambda tree_: jax.tree.map(lambda v: jnp.asarray(v, jnp.float64), tree_)  # noqa: E731
+    leaf_Y = as64(leaf_Y)
+    dyn_chol = [jnp.linalg.cholesky(dynamics_covariance(a.rows[1] - a.rows[0], config)) for a in activities]
+    flat0, unravel = ravel_pytree(as64((latents, roots, kernels, root_kernels)))
+
+    @jax.jit
+    def value_and_grad(flat):
+        f = lambda v: negative_log_posterior(unravel(v), tree=tree, config=config,  # noqa: E731
+                                             activities=activities, leaf_Y=leaf_Y, dyn_chol=dyn_chol)
+        return jax.value_and_grad(f)(flat)
+
+    def fun(x):
+        v, g = value_and_grad(jnp.asarray(x))
+        v = float(v)
+        if not np.isfinite(v):
+            raise FloatingPointError(
+                f"training diverged (objective {v}) after {len(history)} iterations; "
+                "try a larger inner_noise or fewer iterations"
+            )
+        return v, np.asarray(g, dtype=np.float64)
+
+    history: list[float] = []
+    bar = tqdm(total=config.iterations, desc="training H-GPLVM", unit="it", disable=not progress)
+
+    def on_iteration(intermediate_result):
+        history.append(float(intermediate_result.fun))
+        bar.update(1)
+        if len(history) % config.chunk == 0:
+            bar.set_postfix(objective=f"{history[-1]:.6g}")
+            if callback is not None:
+                callback(len(history), history[-1])
+
+    history.append(fun(np.asarray(flat0))[0])
+    result = scipy.optimize.minimize(
+        fun, np.asarray(flat0), jac=True, method="L-BFGS-B", callback=on_iteration,
+        options={"maxiter": config.iterations, "ftol": config.tolerance, "gtol": 1e-8, "maxcor": 20},
+    )
+    bar.close()
+    converged = bool(result.success) and result.nit < config.iterations
+    params = unravel(jnp.asarray(result.x))
+    to_np = lambda tree_: jax.tree.map(lambda v: np.asarray(v, np.float64), tree_)  # noqa: E731
+    latents, roots, kernels, root_kernels = to_np(params)
+    kernels = {n: RBFBiasParams(*k) for n, k in kernels.items()}
+    root_kernels = [RBFBiasParams(*k) for k in root_kernels]
+    for n in kernels:
+        if not tree.is_leaf(n):
+            kernels[n] = kernels[n]._replace(log_bias=_log(config.inner_bias), log_noise=_log(config.inner_noise))
+    root_kernels = [k._replace(log_bias=_log(config.inner_bias), log_noise=_log(config.inner_noise))
+                    for k in root_kernels]
+    return np.asarray(history), converged, (latents, list(roots), kernels, root_kernels)
+
+
+def with_config(trained: TrainedHGPLVM, **changes) -> TrainedHGPLVM:
+    return replace(trained, config=replace(trained.config, **changes))
