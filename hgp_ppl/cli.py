@@ -31,10 +31,12 @@ from .cli_util import (
     UsageError,
     add_data_dir,
     frames_arg,
+    load_trial_spec,
     output_stream,
     report,
     resolve_skeleton,
     run_guarded,
+    trial_spec_arg,
 )
 from .pose import motion_channels, motion_root
 
@@ -108,11 +110,50 @@ def run_markers(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- train
+
+
+def configure_train(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--train", action="append", required=True, type=trial_spec_arg,
+                   metavar="TRIAL:START:STOP:STEP",
+                   help="one training activity (one root each); repeat for several")
+    p.add_argument("--skeleton", default="35", metavar="ASF|SUBJECT",
+                   help="render every trial on this skeleton (default 35, as the paper)")
+    p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.npz, no pickle)")
+    p.add_argument("--iterations", type=int, default=1000, help="L-BFGS iterations (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the initialisation jitter (default 0)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_data_dir(p)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from .model import HGPLVM
+    from .training import FitConfig, fit
+
+    if args.iterations < 1:
+        raise UsageError("--iterations must be at least 1", prog=f"{PROG} train")
+    skeleton = resolve_skeleton(args.skeleton, data_dir=args.data_dir)
+    trials = [load_trial_spec(spec, skeleton=skeleton, data_dir=args.data_dir) for spec in args.train]
+    trained = fit(trials, config=FitConfig(iterations=args.iterations, seed=args.seed),
+                  progress=not args.quiet)
+    model = HGPLVM(trained, skeleton)
+    err = np.asarray(model.reconstruction_error_mm())
+    specs = [f"{t}:{r.start}:{r.stop}:{r.step}" if r is not None else t for t, r in args.train]
+    model.save(args.out, extra={"train": specs})
+    print(f"trained on {', '.join(specs)} ({trained.poses.shape[0]} frames, {len(trials)} roots)")
+    print(f"final objective: {trained.objective[-1]:.6g} after {len(trained.objective) - 1} iterations"
+          f"{' (converged)' if trained.converged else ''}")
+    print(f"training reconstruction error: {err.mean():.2f} mm mean, {err.max():.2f} mm max")
+    print(f"model written to {args.out}")
+    return 0
+
+
 # ---------------------------------------------------------------- the table
 
 #: Subcommands: name -> Command(help, configure, run).
 COMMANDS: dict[str, Command] = {
     "markers": Command("the 15 markers (mm) of AMC frames, as JSON or CSV", configure_markers, run_markers),
+    "train": Command("train an H-GPLVM, one root per --train activity", configure_train, run_train),
 }
 
 
