@@ -148,12 +148,70 @@ def run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- estimate
+
+
+def configure_estimate(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", required=True, metavar="MODEL", help="a model file from 'hgp-ppl train'")
+    p.add_argument("--test", required=True, type=trial_spec_arg, metavar="TRIAL:START:STOP:STEP",
+                   help="the frames to estimate, each independently")
+    p.add_argument("--skeleton", default="35", metavar="ASF|SUBJECT",
+                   help="render the test trial on this skeleton (default 35)")
+    p.add_argument("--sampler", default="apf", help="a registered sampler: apf (default), emcee, smc, ...")
+    p.add_argument("--particles", type=int, default=100, help="particles (default 100)")
+    p.add_argument("--layers", type=int, default=10, help="annealing layers (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--observation", choices=("3d", "2d"), default="3d",
+                   help="3d markers, or their orthographic (z, y) image (default 3d)")
+    p.add_argument("--missing", default="", metavar="MARKER,...", help="markers to leave out of the observation")
+    p.add_argument("--json", metavar="FILE", help="write the result as JSON here")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no per-frame table")
+    add_data_dir(p)
+
+
+def run_estimate(args: argparse.Namespace) -> int:
+    from samplers import base
+
+    from .estimate import estimate, parse_missing
+    from .model import HGPLVM
+
+    prog = f"{PROG} estimate"
+    if args.particles < 2 or args.layers < 1:
+        raise UsageError("--particles must be at least 2 and --layers at least 1", prog=prog)
+    if args.sampler not in base.available():
+        raise UsageError(f"unknown sampler {args.sampler!r}; available: {', '.join(base.available())}", prog=prog)
+    missing = [m for m in args.missing.split(",") if m]
+    parse_missing(missing)  # bad names fail before any work
+    model = HGPLVM.load(args.model)
+    trial = load_trial_spec(args.test, skeleton=args.skeleton, data_dir=args.data_dir)
+    result = estimate(model, trial, sampler=args.sampler, particles=args.particles, layers=args.layers,
+                      seed=args.seed, observation=args.observation, missing=missing,
+                      progress=not args.quiet)
+    out = result.to_json()
+    if not args.quiet:
+        print(f"{'frame':>7} {'optimistic':>11} {'weighted':>9} {'expected':>9}   (mm)")
+        for i, f in enumerate(out["frames"]):
+            print(f"{f:>7} {out['per_frame']['optimistic_error_mm'][i]:11.1f} "
+                  f"{out['per_frame']['weighted_error_mm'][i]:9.1f} {out['per_frame']['expected_error_mm'][i]:9.1f}")
+    print(f"{args.sampler}: {len(out['frames'])} frames, mean optimistic {out['optimistic_error_mm']:.1f} mm, "
+          f"weighted {out['weighted_error_mm']:.1f} mm, expected pose {out['expected_error_mm']:.1f} mm; "
+          f"{out['logdensity_evaluations']} log-density evaluations, {out['seconds']:.1f} s "
+          f"(+ {out['compile_seconds']:.1f} s compilation)")
+    if args.json:
+        with output_stream(args.json) as fh:
+            json.dump(out, fh, indent=1)
+            fh.write("\n")
+    return 0
+
+
 # ---------------------------------------------------------------- the table
 
 #: Subcommands: name -> Command(help, configure, run).
 COMMANDS: dict[str, Command] = {
     "markers": Command("the 15 markers (mm) of AMC frames, as JSON or CSV", configure_markers, run_markers),
     "train": Command("train an H-GPLVM, one root per --train activity", configure_train, run_train),
+    "estimate": Command("estimate the poses of test frames with a sampler; errors in mm",
+                        configure_estimate, run_estimate),
 }
 
 

@@ -76,6 +76,14 @@ class HGPLVM:
         self._root_count = jnp.asarray([len(x) for x in trained.root_latents], self._root_X.dtype)
         self._q_root = q
 
+    def with_observation_model(self, observation_model) -> "HGPLVM":
+        """The same trained model with another observation model (shares arrays)."""
+        import copy
+
+        other = copy.copy(self)
+        other.observation_model = observation_model
+        return other
+
     # ------------------------------------------------------------ files
 
     def save(self, path, extra: dict | None = None) -> None:

@@ -11,8 +11,10 @@ Every sampler is built by a factory ``make(model, **options) -> Sampler``:
   the state holds only what the next step needs, the info record holds
   diagnostics;
 - ``run(rng_key, observation) -> Result`` runs the whole search for one frame;
-- ``run_frames(rng_key, observations) -> Result`` runs independent frames,
-  batched (a leading frame axis on every field of the result).
+- ``run_frames(rng_keys, observations) -> Result`` runs independent frames,
+  one key per frame (so a frame's answer does not depend on which other
+  frames share its batch), batched: a leading frame axis on every field of
+  the result.
 
 Factories are registered by name (:func:`register`, :func:`get`); third-party
 packages add theirs through the ``hgp_ppl.samplers`` entry-point group, whose
@@ -88,11 +90,15 @@ def expected_pose(poses, weights):
 
 def run_frames_vmapped(run: Callable) -> Callable:
     """``run_frames`` for a pure-JAX ``run``: one jitted vmap over frames."""
-    batched = jax.jit(jax.vmap(run))
+    return jax.jit(jax.vmap(run))
 
-    def run_frames(rng_key, observations):
-        n = jax.tree.leaves(observations)[0].shape[0]
-        return batched(jax.random.split(rng_key, n), observations)
+
+def run_frames_looped(run: Callable) -> Callable:
+    """``run_frames`` for a sampler whose ``run`` is not a JAX function."""
+
+    def run_frames(rng_keys, observations):
+        out = [run(k, jax.tree.map(lambda x, i=i: x[i], observations)) for i, k in enumerate(rng_keys)]
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *out)
 
     return run_frames
 

@@ -148,9 +148,10 @@ def test_apf_weights_come_from_the_shared_logdensity(model, small_apf, frames):
 
 def test_frames_run_batched_and_reproducibly(small_apf, frames):
     gt, obs = frames
-    batch = small_apf.run_frames(jax.random.PRNGKey(9), obs)
-    again = small_apf.run_frames(jax.random.PRNGKey(9), obs)
     n = gt.shape[0]
+    keys = jax.random.split(jax.random.PRNGKey(9), n)
+    batch = small_apf.run_frames(keys, obs)
+    again = small_apf.run_frames(keys, obs)
     assert batch.poses.shape == (n, 40, 50) and batch.weights.shape == (n, 40)
     assert batch.info.beta.shape == (n, 5)
     np.testing.assert_array_equal(batch.poses, again.poses)

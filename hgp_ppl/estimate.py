@@ -1,0 +1,161 @@
+"""Pose estimation on a test trial with any registered sampler, and its errors.
+
+:func:`estimate` renders the test frames' 15 markers (zero root: distances do
+not depend on it), builds the observation of each frame (3D markers, or their
+orthographic 2D image), runs the sampler over all frames (batched, in chunks
+so a progress bar can move) and scores every frame with the optimistic,
+weighted and expected-pose errors of SPEC.md.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .data import Trial
+from .errors import DataError
+from .kinematics import MARKER_NAMES
+from .metrics import marker_error_mm
+from .observation import Markers3D, Orthographic2D, observe
+
+#: Chunk of frames per batched sampler call (one compilation, a moving progress bar).
+CHUNK = 16
+
+
+@dataclass
+class Estimate:
+    sampler: str
+    frames: list[int]
+    optimistic_error_mm: np.ndarray  # (F,)
+    weighted_error_mm: np.ndarray
+    expected_error_mm: np.ndarray
+    logdensity_evaluations: int
+    seconds: float  # the search over all frames, after compilation
+    compile_seconds: float
+    poses: np.ndarray = field(repr=False)  # (F, N, 50) final particles' poses
+    weights: np.ndarray = field(repr=False)  # (F, N)
+    expected_pose: np.ndarray = field(repr=False)  # (F, 50)
+    truth_markers: np.ndarray = field(repr=False)  # (F, 15, 3)
+    particles: dict = field(repr=False, default_factory=dict)  # trace PyTree (F, N, ...)
+
+    def to_json(self) -> dict:
+        """The ``hgp-ppl estimate --json`` shape."""
+        return {
+            "sampler": self.sampler,
+            "frames": list(map(int, self.frames)),
+            "optimistic_error_mm": float(np.mean(self.optimistic_error_mm)),
+            "weighted_error_mm": float(np.mean(self.weighted_error_mm)),
+            "expected_error_mm": float(np.mean(self.expected_error_mm)),
+            "per_frame": {
+                "optimistic_error_mm": [float(v) for v in self.optimistic_error_mm],
+                "weighted_error_mm": [float(v) for v in self.weighted_error_mm],
+                "expected_error_mm": [float(v) for v in self.expected_error_mm],
+            },
+            "logdensity_evaluations": int(self.logdensity_evaluations),
+            "seconds": float(self.seconds),
+            "compile_seconds": float(self.compile_seconds),
+        }
+
+
+def parse_missing(names) -> np.ndarray:
+    """Observation mask (15,) from marker names to leave out."""
+    mask = np.ones(len(MARKER_NAMES))
+    for name in names:
+        if name not in MARKER_NAMES:
+            raise DataError(f"unknown marker {name!r}; expected one of {', '.join(MARKER_NAMES)}")
+        mask[MARKER_NAMES.index(name)] = 0.0
+    if mask.sum() == 0:
+        raise DataError("every marker is missing: nothing to estimate from")
+    return mask
+
+
+def observation_model(kind: str, *, sigma_mm: float | None = None, truncate_mm: float | None = None):
+    if kind == "3d":
+        return Markers3D(sigma_mm=sigma_mm or 50.0, truncate_mm=truncate_mm)
+    if kind == "2d":
+        return Orthographic2D(sigma_mm=sigma_mm or 10.0, truncate_mm=truncate_mm)
+    raise DataError(f"observation {kind!r}: expected 3d or 2d")
+
+
+def sampler_options(name: str, model, *, particles: int, layers: int) -> dict:
+    """Options giving each sampler the same log-density budget (particles × layers)."""
+    if name == "apf":
+        return {"num_particles": particles, "num_layers": layers}
+    budget = particles * layers
+    if name == "emcee":
+        dim = sum(model.latent_dim(n) for n in model.node_names)
+        walkers = 2 * dim + 2
+        steps = max(2, budget // (walkers * len(model.activities)))
+        return {"num_walkers": walkers, "num_steps": steps}
+    if name == "smc":
+        return {"num_particles": particles, "budget": budget}
+    return {}
+
+
+def estimate(
+    model,
+    trial: Trial,
+    *,
+    sampler: str = "apf",
+    particles: int = 100,
+    layers: int = 10,
+    seed: int = 0,
+    observation: str = "3d",
+    missing=(),
+    options: dict | None = None,
+    progress: bool = True,
+) -> Estimate:
+    """Estimate every frame of ``trial`` independently and score it."""
+    from tqdm.auto import tqdm
+
+    from samplers import base
+
+    obs_model = observation_model(observation)
+    model = model.with_observation_model(obs_model)
+    truth = np.asarray(jax.vmap(model.markers)(jnp.asarray(trial.poses, jnp.float32)))
+    mask = jnp.asarray(parse_missing(missing))
+    points = jax.vmap(lambda m: obs_model.render(m))(jnp.asarray(truth))
+    obs = jax.vmap(lambda p: observe(p, mask))(points)
+    opts = sampler_options(sampler, model, particles=particles, layers=layers)
+    opts.update(options or {})
+    s = base.make(sampler, model, **opts)
+    n = truth.shape[0]
+    keys = jax.random.split(jax.random.PRNGKey(seed), n)
+    chunks = [np.arange(lo, min(lo + CHUNK, n)) for lo in range(0, n, CHUNK)]
+    padded = [np.concatenate([i, np.full(CHUNK - len(i), i[-1])]) for i in chunks]  # one shape, one compile
+    start = time.perf_counter()
+    jax.block_until_ready(s.run_frames(keys[padded[0]], jax.tree.map(lambda x: x[padded[0]], obs)))
+    compile_seconds = time.perf_counter() - start
+    results = []
+    start = time.perf_counter()
+    bar = tqdm(total=n, desc=f"{sampler} search", unit="frame", disable=not progress)
+    for idx, pad in zip(chunks, padded):
+        r = s.run_frames(keys[pad], jax.tree.map(lambda x: x[pad], obs))
+        results.append(jax.tree.map(lambda x: np.asarray(x)[: len(idx)], r))
+        bar.update(len(idx))
+    bar.close()
+    seconds = time.perf_counter() - start
+    res = jax.tree.map(lambda *xs: np.concatenate(xs), *results)
+    pm = np.asarray(jax.vmap(jax.vmap(model.markers))(jnp.asarray(res.poses)))
+    em = np.asarray(jax.vmap(model.markers)(jnp.asarray(res.expected_pose)))
+    err = np.asarray(marker_error_mm(pm, truth[:, None]))
+    w = res.weights / res.weights.sum(1, keepdims=True)
+    return Estimate(
+        sampler=sampler,
+        frames=[int(f) for f in trial.frame_numbers],
+        optimistic_error_mm=err.min(1),
+        weighted_error_mm=(w * err).sum(1),
+        expected_error_mm=np.asarray(marker_error_mm(em, truth)),
+        logdensity_evaluations=int(np.sum(res.logdensity_evaluations)),
+        seconds=seconds,
+        compile_seconds=compile_seconds,
+        poses=res.poses,
+        weights=w,
+        expected_pose=res.expected_pose,
+        truth_markers=truth,
+        particles=res.particles,
+    )
