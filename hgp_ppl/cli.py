@@ -204,6 +204,47 @@ def run_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- reproduce
+
+
+def configure_reproduce(p: argparse.ArgumentParser) -> None:
+    p.add_argument("experiment", choices=("novel-pose",), help="novel-pose: §5.1, novel poses from 3D mocap")
+    p.add_argument("--test", type=trial_spec_arg, metavar="TRIAL:START:STOP:STEP",
+                   help="test frames (default: the protocol's, 35_01:1:358:4)")
+    p.add_argument("--seeds", type=int, default=5, help="seeds 0..K-1 (default 5)")
+    p.add_argument("--particles", type=int, default=100, help="particles (default 100)")
+    p.add_argument("--layers", type=int, default=10, help="annealing layers (default 10)")
+    p.add_argument("--json", metavar="FILE", help="write the result as JSON here")
+    p.add_argument("--plots", metavar="DIR", help="write the figures (PNG) here")
+    p.add_argument("--no-cache", action="store_true", help="retrain even if a cached model matches")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_data_dir(p)
+
+
+def run_reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import format_table, novel_pose
+
+    prog = f"{PROG} reproduce"
+    if args.seeds < 1 or args.particles < 2 or args.layers < 1:
+        raise UsageError("--seeds must be >= 1, --particles >= 2, --layers >= 1", prog=prog)
+    test = None
+    if args.test is not None:
+        name, frames = args.test
+        test = name if frames is None else f"{name}:{frames.start}:{frames.stop}:{frames.step}"
+    result = novel_pose(data_dir=args.data_dir, test=test, seeds=args.seeds, particles=args.particles,
+                        layers=args.layers, plots_dir=args.plots, progress=not args.quiet,
+                        use_cache=not args.no_cache)
+    print(f"§5.1 novel poses: train {', '.join(result['protocol']['train'])}; test {result['protocol']['test']}")
+    print(format_table(result))
+    if args.plots:
+        print("figures: " + ", ".join(result["plots"]))
+    if args.json:
+        with output_stream(args.json) as fh:
+            json.dump(result, fh, indent=1)
+            fh.write("\n")
+    return 0
+
+
 # ---------------------------------------------------------------- the table
 
 #: Subcommands: name -> Command(help, configure, run).
@@ -212,6 +253,8 @@ COMMANDS: dict[str, Command] = {
     "train": Command("train an H-GPLVM, one root per --train activity", configure_train, run_train),
     "estimate": Command("estimate the poses of test frames with a sampler; errors in mm",
                         configure_estimate, run_estimate),
+    "reproduce": Command("reproduce an experiment of the paper (novel-pose: §5.1)",
+                         configure_reproduce, run_reproduce),
 }
 
 

@@ -96,6 +96,20 @@ def sampler_options(name: str, model, *, particles: int, layers: int) -> dict:
     return {}
 
 
+def prepare(model, sampler: str = "apf", *, particles: int = 100, layers: int = 10, observation: str = "3d",
+            options: dict | None = None):
+    """The model with the observation model bound, and the sampler built for it.
+
+    Building (and so compiling) is the expensive part: pass the pair to
+    :func:`estimate` as ``prepared`` to reuse it across seeds."""
+    from samplers import base
+
+    model = model.with_observation_model(observation_model(observation))
+    opts = sampler_options(sampler, model, particles=particles, layers=layers)
+    opts.update(options or {})
+    return model, base.make(sampler, model, **opts)
+
+
 def estimate(
     model,
     trial: Trial,
@@ -108,21 +122,25 @@ def estimate(
     missing=(),
     options: dict | None = None,
     progress: bool = True,
+    prepared=None,
 ) -> Estimate:
-    """Estimate every frame of ``trial`` independently and score it."""
+    """Estimate every frame of ``trial`` independently and score it.
+
+    ``prepared``: a ``(model, sampler)`` pair from :func:`prepare` (then
+    ``sampler``, ``particles``, ``layers``, ``observation`` and ``options`` are
+    taken as given to it)."""
     from tqdm.auto import tqdm
 
-    from samplers import base
-
-    obs_model = observation_model(observation)
-    model = model.with_observation_model(obs_model)
+    if prepared is None:
+        prepared = prepare(model, sampler, particles=particles, layers=layers, observation=observation,
+                           options=options)
+    model, s = prepared
+    sampler = s.name
+    obs_model = model.observation_model
     truth = np.asarray(jax.vmap(model.markers)(jnp.asarray(trial.poses, jnp.float32)))
     mask = jnp.asarray(parse_missing(missing))
     points = jax.vmap(lambda m: obs_model.render(m))(jnp.asarray(truth))
     obs = jax.vmap(lambda p: observe(p, mask))(points)
-    opts = sampler_options(sampler, model, particles=particles, layers=layers)
-    opts.update(options or {})
-    s = base.make(sampler, model, **opts)
     n = truth.shape[0]
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
     chunks = [np.arange(lo, min(lo + CHUNK, n)) for lo in range(0, n, CHUNK)]

@@ -230,3 +230,50 @@ class GPDMModel:
 
     def logdensity(self, trace, observation):
         return self.log_prior(trace) + self.log_likelihood(self.markers(self.decode(trace)), observation, trace)
+
+
+# ---------------------------------------------------------------- files
+
+def save_gpdms(path, gpdms: list[TrainedGPDM], skeleton: Skeleton) -> None:
+    """The GPDMs of one baseline as one .npz (arrays + meta.json, no pickle)."""
+    import json
+    import os
+
+    from .io import skeleton_to_json
+
+    arrays = {}
+    for i, g in enumerate(gpdms):
+        for k in ("frame_numbers", "poses", "mean", "scale", "latents", "dynamics_kernel", "objective"):
+            arrays[f"{i}/{k}"] = np.asarray(getattr(g, k))
+        arrays[f"{i}/observation_kernel"] = np.asarray(g.observation_kernel, dtype=np.float64)
+    meta = {"format": "hgp-ppl-gpdm", "version": 1, "names": [g.name for g in gpdms],
+            "skeleton": skeleton_to_json(skeleton)}
+    arrays["meta.json"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    tmp = f"{os.fspath(path)}.tmp-{os.getpid()}"
+    with open(tmp, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
+    os.replace(tmp, path)
+
+
+def load_gpdms(path) -> tuple[list[TrainedGPDM], Skeleton]:
+    import json
+    import zipfile
+
+    from .errors import ParseError
+    from .io import skeleton_from_json
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            files = {k: z[k] for k in z.files}
+        meta = json.loads(files["meta.json"].tobytes().decode())
+        if meta.get("format") != "hgp-ppl-gpdm" or meta.get("version") != 1:
+            raise ParseError(str(path), None, f"not a version-1 hgp-ppl GPDM file (got {meta.get('format')} "
+                                              f"version {meta.get('version')})")
+        gpdms = [TrainedGPDM(name, files[f"{i}/frame_numbers"], files[f"{i}/poses"], files[f"{i}/mean"],
+                             files[f"{i}/scale"], files[f"{i}/latents"],
+                             RBFBiasParams(*files[f"{i}/observation_kernel"]), files[f"{i}/dynamics_kernel"],
+                             files[f"{i}/objective"])
+                 for i, name in enumerate(meta["names"])]
+        return gpdms, skeleton_from_json(meta["skeleton"])
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as err:
+        raise ParseError(str(path), None, f"not a readable hgp-ppl GPDM file ({err})") from None

@@ -1,0 +1,244 @@
+"""Reproductions of the paper's experiments, each as one function (and CLI command).
+
+``novel_pose`` is §5.1: train an H-GPLVM and the GPDM baseline on the two
+training cycles, estimate every test frame independently with the APF (100
+particles, 10 layers, α = 0.5, Σ = 0.25 I) over several seeds, and compare the
+optimistic, weighted and expected-pose errors with the paper's.
+
+Trained models are cached by a content hash (the training files' bytes, the
+specs and the training configuration), so a rerun skips training.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .data import cache_dir, parse_trial_spec
+from .estimate import Estimate, estimate
+
+PAPER_NOVEL_POSE = {
+    "hgplvm_apf": {"optimistic_error_mm": 52.6, "weighted_error_mm": 62.0},
+    "gpdm_apf": {"optimistic_error_mm": 92.7, "weighted_error_mm": 93.3},
+}
+#: Sanity references measured on the §5.1 frames (SPEC/issue): nearest single
+#: training frame, and each of the six leaves choosing its own nearest frame.
+REFERENCES_NOVEL_POSE = {"nearest_training_frame_mm": 83.0, "nearest_frame_per_leaf_mm": 42.8}
+
+
+@dataclass(frozen=True)
+class Protocol:
+    name: str
+    train: tuple[str, ...]
+    test: str
+    skeleton: str = "35"
+    particles: int = 100
+    layers: int = 10
+    seeds: int = 5
+    observation: str = "3d"
+    missing: tuple[str, ...] = ()
+
+
+NOVEL_POSE = Protocol("novel-pose", ("86_07:2052:2212:4", "91_26:1288:1448:4"), "35_01:1:358:4")
+
+
+@dataclass
+class StageTimes:
+    seconds: dict = field(default_factory=dict)
+
+    def add(self, name, start):
+        self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
+
+
+def _hash(protocol: Protocol, trials, extra: dict) -> str:
+    h = hashlib.sha256()
+    h.update(json.dumps({"train": protocol.train, "skeleton": protocol.skeleton, **extra},
+                        sort_keys=True, default=str).encode())
+    for t in trials:
+        for path in sorted({t.motion.path, t.source_skeleton.path, t.skeleton.path}):
+            h.update(Path(path).read_bytes())
+    return h.hexdigest()[:20]
+
+
+def trained_models(protocol: Protocol, *, data_dir=None, progress=True, use_cache=True, times=None,
+                   fit_config=None, gpdm_config=None):
+    """(H-GPLVM, GPDM baseline, training trials), trained or taken from the cache."""
+    from .gpdm import GPDMConfig, GPDMModel, fit_gpdm, load_gpdms, save_gpdms
+    from .model import HGPLVM
+    from .training import FitConfig, fit, load_training_trials
+
+    times = times or StageTimes()
+    fit_config = fit_config or FitConfig()
+    gpdm_config = gpdm_config or GPDMConfig()
+    trials = load_training_trials(protocol.train, skeleton=protocol.skeleton, data_dir=data_dir)
+    key = _hash(protocol, trials, {"fit": dataclasses.asdict(fit_config), "gpdm": dataclasses.asdict(gpdm_config),
+                                    "model_format": 1})
+    folder = cache_dir() / "models"
+    h_path, g_path = folder / f"hgplvm-{key}.npz", folder / f"gpdm-{key}.npz"
+    if use_cache and h_path.is_file() and g_path.is_file():
+        start = time.perf_counter()
+        hg = HGPLVM.load(h_path)
+        gpdms, skeleton = load_gpdms(g_path)
+        times.add("load cached models", start)
+        return hg, GPDMModel(gpdms, skeleton), trials, True
+    start = time.perf_counter()
+    hg = HGPLVM(fit(trials, config=fit_config, progress=progress), trials[0].skeleton)
+    times.add("train H-GPLVM", start)
+    start = time.perf_counter()
+    gpdms = [fit_gpdm(t, gpdm_config) for t in trials]
+    times.add("train GPDMs", start)
+    if use_cache:
+        folder.mkdir(parents=True, exist_ok=True)
+        hg.save(h_path, extra={"train": list(protocol.train)})
+        save_gpdms(g_path, gpdms, trials[0].skeleton)
+    return hg, GPDMModel(gpdms, trials[0].skeleton), trials, False
+
+
+def summarise(runs: list[Estimate], seeds: list[int]) -> dict:
+    """Per-method JSON: the ``estimate`` shape averaged over seeds, plus ``*_sd``."""
+    out = runs[0].to_json()
+    for key in ("optimistic_error_mm", "weighted_error_mm", "expected_error_mm"):
+        means = [float(np.mean(getattr(r, key))) for r in runs]
+        out[key] = float(np.mean(means))
+        out[f"{key}_sd"] = float(np.std(means, ddof=1)) if len(means) > 1 else 0.0
+        out[f"{key}_per_seed"] = means
+        out["per_frame"][key] = np.mean([getattr(r, key) for r in runs], axis=0).tolist()
+    out["seeds"] = list(seeds)
+    out["logdensity_evaluations"] = int(np.mean([r.logdensity_evaluations for r in runs]))
+    out["seconds"] = float(np.mean([r.seconds for r in runs]))
+    out["compile_seconds"] = float(runs[0].compile_seconds)
+    return out
+
+
+def novel_pose(*, data_dir=None, test: str | None = None, seeds: int = 5, particles: int = 100,
+               layers: int = 10, plots_dir=None, progress=True, use_cache=True, fit_config=None,
+               gpdm_config=None) -> dict:
+    """§5.1: the whole reproduction; returns the JSON-ready result."""
+    from .data import load_trial
+    from .estimate import prepare
+
+    protocol = dataclasses.replace(NOVEL_POSE, test=test or NOVEL_POSE.test, seeds=seeds,
+                                   particles=particles, layers=layers)
+    times = StageTimes()
+    hg, gp, trials, cached = trained_models(protocol, data_dir=data_dir, progress=progress,
+                                            use_cache=use_cache, times=times, fit_config=fit_config,
+                                            gpdm_config=gpdm_config)
+    name, frames = parse_trial_spec(protocol.test)
+    test_trial = load_trial(name, frames, skeleton=trials[0].skeleton, data_dir=data_dir)
+    seed_list = list(range(seeds))
+    runs = {"hgplvm_apf": [], "gpdm_apf": []}
+    for method, model in (("hgplvm_apf", hg), ("gpdm_apf", gp)):
+        prepared = prepare(model, "apf", particles=particles, layers=layers)  # one compilation per method
+        for s in seed_list:
+            start = time.perf_counter()
+            r = estimate(model, test_trial, seed=s, progress=progress, prepared=prepared)
+            times.add(f"{method}: compile + search", start)
+            runs[method].append(r)
+        times.seconds[f"{method}: search (per seed, after compilation)"] = float(
+            np.mean([r.seconds for r in runs[method]]))
+    methods = {m: summarise(rs, seed_list) for m, rs in runs.items()}
+    refs = reference_errors(hg, test_trial)
+    result = {
+        "protocol": {**dataclasses.asdict(protocol), "apf": {"survival_rate": 0.5, "sigma": 0.25},
+                     "models_from_cache": cached},
+        "methods": methods,
+        "paper": PAPER_NOVEL_POSE,
+        "references": refs,
+        "stage_seconds": times.seconds,
+    }
+    if plots_dir is not None:
+        result["plots"] = novel_pose_plots(plots_dir, hg, test_trial, runs)
+    return result
+
+
+def reference_errors(model, test_trial) -> dict:
+    """The sanity references of the protocol, recomputed on these frames.
+
+    - nearest training frame: the smallest marker error of any training pose;
+    - nearest frame per leaf: each leaf picks the training frame whose channels,
+      put into the ground-truth pose in place of its own, best fit the markers
+      that leaf moves; the six picks are then assembled into one pose.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    train = np.asarray(model.trained.poses, np.float32)
+    test = np.asarray(test_trial.poses, np.float32)
+    markers = jax.jit(jax.vmap(model.markers))
+    tm, gt = np.asarray(markers(jnp.asarray(train))), np.asarray(markers(jnp.asarray(test)))
+    whole = float(np.linalg.norm(gt[:, None] - tm[None], axis=-1).mean(-1).min(1).mean())
+    assembled = test.copy()
+    for leaf in model.leaves:
+        ch = np.asarray(model.trained.leaf_channels[leaf])
+        idx = np.asarray(model.markers_of[leaf])
+        errs = []
+        for j in range(train.shape[0]):
+            swapped = test.copy()
+            swapped[:, ch] = train[j, ch]
+            m = np.asarray(markers(jnp.asarray(swapped)))
+            errs.append(np.linalg.norm(m[:, idx] - gt[:, idx], axis=-1).mean(-1))
+        best = np.argmin(np.stack(errs, 1), 1)
+        assembled[:, ch] = train[best][:, ch]
+    per_leaf = float(np.linalg.norm(np.asarray(markers(jnp.asarray(assembled))) - gt, axis=-1).mean())
+    return {"nearest_training_frame_mm": whole, "nearest_frame_per_leaf_mm": per_leaf,
+            "stated": REFERENCES_NOVEL_POSE}
+
+
+def novel_pose_plots(plots_dir, hg, test_trial, runs) -> list[str]:
+    from . import plots
+
+    out = plots.ensure_dir(plots_dir)
+    frames = np.asarray(test_trial.frame_numbers)
+    written = []
+    p = out / "fig3_optimistic_error.png"
+    plots.plot_errors_per_frame(p, frames, {m: np.mean([r.optimistic_error_mm for r in rs], 0)
+                                            for m, rs in runs.items()},
+                                title=f"Optimistic error per frame, {test_trial.name} (mean over seeds)",
+                                ylabel="optimistic error (mm)")
+    written.append(str(p))
+    picks = np.linspace(0, len(frames) - 1, 5).round().astype(int)
+    rows = {"truth": np.asarray(test_trial.poses)[picks]}
+    for m, rs in runs.items():
+        r = rs[0]
+        best = [int(np.argmax(r.weights[i])) for i in picks]
+        rows[m] = np.stack([r.poses[i, b] for i, b in zip(picks, best)])
+    p = out / "fig2_stick_figures.png"
+    plots.plot_stick_figures(p, hg.skeleton, hg.layout, frames[picks], rows,
+                             title="Ground truth and each method's highest-weight particle (seed 0)")
+    written.append(str(p))
+    r = runs["hgplvm_apf"][0]
+    i = int(picks[2])
+    particles = {k: v[i] for k, v in r.particles.items()}
+    p = out / "latent_particles.png"
+    plots.plot_latent_particles(p, hg, particles, r.weights[i],
+                                title=f"H-GPLVM latent spaces: training cycles and the final particles of frame {frames[i]}")
+    written.append(str(p))
+    return written
+
+
+def format_table(result: dict) -> str:
+    """The results table beside the paper's numbers."""
+    m, paper = result["methods"], result["paper"]
+    lines = [f"{'method':<16} {'optimistic (mm)':>20} {'paper':>7} {'weighted (mm)':>20} {'paper':>7} "
+             f"{'expected pose (mm)':>20}"]
+    for key, label in (("hgplvm_apf", "H-GPLVM + APF"), ("gpdm_apf", "GPDM + APF")):
+        r = m[key]
+        lines.append(
+            f"{label:<16} {r['optimistic_error_mm']:>12.1f} ± {r['optimistic_error_mm_sd']:<5.1f} "
+            f"{paper[key]['optimistic_error_mm']:>7.1f} {r['weighted_error_mm']:>12.1f} ± "
+            f"{r['weighted_error_mm_sd']:<5.1f} {paper[key]['weighted_error_mm']:>7.1f} "
+            f"{r['expected_error_mm']:>12.1f} ± {r['expected_error_mm_sd']:<5.1f}")
+    refs = result["references"]
+    lines.append(f"references: nearest training frame {refs['nearest_training_frame_mm']:.1f} mm, "
+                 f"nearest frame per leaf {refs['nearest_frame_per_leaf_mm']:.1f} mm "
+                 f"(stated: {refs['stated']['nearest_training_frame_mm']} / {refs['stated']['nearest_frame_per_leaf_mm']})")
+    lines.append("mean ± sd over seeds " + ", ".join(map(str, m["hgplvm_apf"]["seeds"])) + "; stage wall times:")
+    for stage, s in result["stage_seconds"].items():
+        lines.append(f"  {stage:<52} {s:8.1f} s")
+    return "\n".join(lines)
