@@ -1,0 +1,75 @@
+"""A reduced §5.1 reproduction: H-GPLVM + APF must beat the GPDM baseline."""
+
+import json
+
+import numpy as np
+import pytest
+
+from hgp_ppl import cli
+from hgp_ppl.gpdm import GPDMConfig
+from hgp_ppl.reproduce import format_table, novel_pose
+from hgp_ppl.training import FitConfig
+
+
+@pytest.fixture(scope="module")
+def reduced(tmp_path_factory, data_dir):
+    import os
+
+    cache = tmp_path_factory.mktemp("cache")
+    old = os.environ.get("HGP_PPL_CACHE_DIR")
+    os.environ["HGP_PPL_CACHE_DIR"] = str(cache)
+    try:
+        kw = dict(data_dir=data_dir, test="35_01:1:358:24", seeds=2, particles=60, layers=6, progress=False,
+                  fit_config=FitConfig(iterations=200), gpdm_config=GPDMConfig(iterations=100))
+        first = novel_pose(**kw)
+        second = novel_pose(**kw, plots_dir=tmp_path_factory.mktemp("plots"))
+    finally:
+        if old is None:
+            os.environ.pop("HGP_PPL_CACHE_DIR")
+        else:
+            os.environ["HGP_PPL_CACHE_DIR"] = old
+    return first, second
+
+
+@pytest.mark.slow
+def test_hgplvm_beats_gpdm_on_novel_poses(reduced):
+    first, _ = reduced
+    h, g = first["methods"]["hgplvm_apf"], first["methods"]["gpdm_apf"]
+    assert len(h["frames"]) == 15
+    assert h["optimistic_error_mm"] + 10 < g["optimistic_error_mm"]
+    assert h["weighted_error_mm"] < g["weighted_error_mm"]
+    # The GPDM cannot beat the best single training frame by much: it searches whole training poses.
+    assert g["optimistic_error_mm"] > 0.9 * first["references"]["nearest_training_frame_mm"]
+
+
+@pytest.mark.slow
+def test_reproduction_json_shape_cache_and_plots(reduced):
+    first, second = reduced
+    assert not first["protocol"]["models_from_cache"] and second["protocol"]["models_from_cache"]
+    assert "train H-GPLVM" in first["stage_seconds"] and "train H-GPLVM" not in second["stage_seconds"]
+    for m in ("hgplvm_apf", "gpdm_apf"):
+        r = second["methods"][m]
+        for key in ("optimistic_error_mm", "weighted_error_mm", "expected_error_mm"):
+            assert np.isfinite(r[key]) and f"{key}_sd" in r and len(r["per_frame"][key]) == 15
+        assert r["seeds"] == [0, 1] and r["logdensity_evaluations"] == 15 * 60 * 6
+        # Same seeds, same cached models: the second run repeats the first.
+        assert r["optimistic_error_mm"] == pytest.approx(first["methods"][m]["optimistic_error_mm"], rel=1e-5)
+    assert second["paper"]["hgplvm_apf"]["optimistic_error_mm"] == 52.6
+    assert len(second["plots"]) == 3
+    json.dumps(second)
+    assert "H-GPLVM + APF" in format_table(second)
+
+
+def test_reference_nearest_training_frame_matches_the_stated_figure(model, walk35):
+    """On the exact §5.1 frames the nearest training frame is 83.0 mm away (SPEC)."""
+    from hgp_ppl.reproduce import reference_errors
+
+    refs = reference_errors(model, walk35)
+    assert refs["nearest_training_frame_mm"] == pytest.approx(83.0, abs=0.1)
+
+
+def test_reproduce_cli_bad_input(capsys):
+    assert cli.main(["reproduce", "novel-pose", "--seeds", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--seeds" in err[0]
+    assert cli.main(["reproduce", "novel-pose", "--test", "35_01:1:2000:4", "--seeds", "1"]) == 2
