@@ -154,5 +154,6 @@ def output_stream(path: str | os.PathLike | None) -> Iterator[TextIO]:
         yield sys.stdout
         sys.stdout.flush()
         return
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", encoding="utf-8", newline="") as fh:
         yield fh
