@@ -19,7 +19,7 @@ import numpy as np
 from .data import Trial
 from .errors import DataError
 from .kinematics import MARKER_NAMES
-from .metrics import marker_error_mm
+from .metrics import BODY_PARTS, three_errors_mm
 from .observation import Markers3D, Orthographic2D, observe
 
 #: Chunk of frames per batched sampler call (one compilation, a moving progress bar).
@@ -41,6 +41,11 @@ class Estimate:
     expected_pose: np.ndarray = field(repr=False)  # (F, 50)
     truth_markers: np.ndarray = field(repr=False)  # (F, 15, 3)
     particles: dict = field(repr=False, default_factory=dict)  # trace PyTree (F, N, ...)
+    parts: dict = field(default_factory=dict)  # body part -> {error name: (F,)}, 3D
+    reprojection: dict = field(default_factory=dict)  # 2D: {error name: (F,)} over observed markers
+    observed_points: np.ndarray | None = field(repr=False, default=None)  # (F, 15, d) as observed (noisy)
+    image_truth: np.ndarray | None = field(repr=False, default=None)  # (F, 15, d) noiseless
+    mask: np.ndarray | None = field(repr=False, default=None)  # (F, 15)
 
     def to_json(self) -> dict:
         """The ``hgp-ppl estimate --json`` shape."""
@@ -58,6 +63,9 @@ class Estimate:
             "logdensity_evaluations": int(self.logdensity_evaluations),
             "seconds": float(self.seconds),
             "compile_seconds": float(self.compile_seconds),
+            "parts": {part: {k: float(np.mean(v)) for k, v in errs.items()} for part, errs in self.parts.items()},
+            **({"reprojection_error_mm": {k: float(np.mean(v)) for k, v in self.reprojection.items()}}
+               if self.reprojection else {}),
         }
 
 
@@ -120,12 +128,20 @@ def estimate(
     seed: int = 0,
     observation: str = "3d",
     missing=(),
+    masks=None,
+    noise_mm: float | None = None,
     options: dict | None = None,
     progress: bool = True,
     prepared=None,
 ) -> Estimate:
     """Estimate every frame of ``trial`` independently and score it.
 
+    ``missing``: marker names left out of every frame; ``masks`` (F, 15): a
+    per-frame observation mask instead.  ``noise_mm``: sd of Gaussian noise
+    added to the observed points (seeded; default 0 for 3D, 10 mm for 2D).
+    2D observations are the orthographic (z, y) image of the test markers with
+    zero root rotation and the root's true translation along z; hypotheses are
+    rendered with zero root and the particle's pelvis offset.
     ``prepared``: a ``(model, sampler)`` pair from :func:`prepare` (then
     ``sampler``, ``particles``, ``layers``, ``observation`` and ``options`` are
     taken as given to it)."""
@@ -138,11 +154,23 @@ def estimate(
     sampler = s.name
     obs_model = model.observation_model
     truth = np.asarray(jax.vmap(model.markers)(jnp.asarray(trial.poses, jnp.float32)))
-    mask = jnp.asarray(parse_missing(missing))
-    points = jax.vmap(lambda m: obs_model.render(m))(jnp.asarray(truth))
-    obs = jax.vmap(lambda p: observe(p, mask))(points)
     n = truth.shape[0]
-    keys = jax.random.split(jax.random.PRNGKey(seed), n)
+    if masks is None:
+        masks = np.tile(parse_missing(missing), (n, 1))
+    masks = np.asarray(masks, dtype=np.float32)
+    if masks.shape != (n, len(MARKER_NAMES)):
+        raise DataError(f"masks: expected shape ({n}, {len(MARKER_NAMES)}), got {masks.shape}")
+    two_d = obs_model.dims == 2
+    shifted = truth.copy()
+    if two_d:  # the subject moves along z by its true root translation
+        tz = trial.skeleton.root_order.index("tz")
+        shifted[..., 2] += (trial.root[:, tz] * trial.skeleton.mm_per_unit)[:, None]
+    image = np.asarray(jax.vmap(lambda m: obs_model.render(m))(jnp.asarray(shifted)))
+    noise_mm = (10.0 if two_d else 0.0) if noise_mm is None else float(noise_mm)
+    key, noise_key = jax.random.split(jax.random.PRNGKey(seed))
+    points = image + noise_mm * np.asarray(jax.random.normal(noise_key, image.shape))
+    obs = jax.vmap(observe)(jnp.asarray(points, jnp.float32), jnp.asarray(masks))
+    keys = jax.random.split(key, n)
     chunks = [np.arange(lo, min(lo + CHUNK, n)) for lo in range(0, n, CHUNK)]
     padded = [np.concatenate([i, np.full(CHUNK - len(i), i[-1])]) for i in chunks]  # one shape, one compile
     start = time.perf_counter()
@@ -160,14 +188,26 @@ def estimate(
     res = jax.tree.map(lambda *xs: np.concatenate(xs), *results)
     pm = np.asarray(jax.vmap(jax.vmap(model.markers))(jnp.asarray(res.poses)))
     em = np.asarray(jax.vmap(model.markers)(jnp.asarray(res.expected_pose)))
-    err = np.asarray(marker_error_mm(pm, truth[:, None]))
     w = res.weights / res.weights.sum(1, keepdims=True)
+    opt, wtd, exp = three_errors_mm(pm, w, em, truth)
+    names = ("optimistic_error_mm", "weighted_error_mm", "expected_error_mm")
+    parts = {}
+    for part, members in BODY_PARTS.items():
+        idx = np.asarray([MARKER_NAMES.index(m) for m in members])
+        parts[part] = dict(zip(names, three_errors_mm(pm[:, :, idx], w, em[:, idx], truth[:, idx])))
+    reprojection = {}
+    if two_d:
+        extras = {k: v for k, v in res.particles.items() if k == "pelvis_offset"}
+        proj = np.asarray(jax.vmap(jax.vmap(obs_model.render))(jnp.asarray(pm), extras))
+        mean_extra = {k: (w * v).sum(1) for k, v in extras.items()}
+        eproj = np.asarray(jax.vmap(obs_model.render)(jnp.asarray(em), mean_extra))
+        reprojection = dict(zip(names, three_errors_mm(proj, w, eproj, image, masks)))
     return Estimate(
         sampler=sampler,
         frames=[int(f) for f in trial.frame_numbers],
-        optimistic_error_mm=err.min(1),
-        weighted_error_mm=(w * err).sum(1),
-        expected_error_mm=np.asarray(marker_error_mm(em, truth)),
+        optimistic_error_mm=opt,
+        weighted_error_mm=wtd,
+        expected_error_mm=exp,
         logdensity_evaluations=int(np.sum(res.logdensity_evaluations)),
         seconds=seconds,
         compile_seconds=compile_seconds,
@@ -176,4 +216,9 @@ def estimate(
         expected_pose=res.expected_pose,
         truth_markers=truth,
         particles=res.particles,
+        parts=parts,
+        reprojection=reprojection,
+        observed_points=points,
+        image_truth=image,
+        mask=masks,
     )

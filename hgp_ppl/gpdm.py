@@ -225,6 +225,9 @@ class GPDMModel:
     def log_prior(self, trace):
         return -0.5 * jnp.sum(trace["root"] ** 2) - LOG_2PI
 
+    def particle_parameters(self, observation) -> dict:
+        return self.observation_model.particle_parameters(observation)
+
     def log_likelihood(self, marker_positions, observation, trace=None):
         return self.observation_model.log_likelihood(marker_positions, observation, trace)
 

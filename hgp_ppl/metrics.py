@@ -17,8 +17,8 @@ def marker_error_mm(markers_mm, truth_mm, mask=None):
     d = jnp.linalg.norm(jnp.asarray(markers_mm) - jnp.asarray(truth_mm), axis=-1)
     if mask is None:
         return d.mean(-1)
-    mask = jnp.asarray(mask, d.dtype)
-    return jnp.sum(d * mask, -1) / jnp.sum(mask)
+    mask = jnp.broadcast_to(jnp.asarray(mask, d.dtype), d.shape)
+    return jnp.sum(d * mask, -1) / jnp.sum(mask, -1)
 
 
 def particle_errors_mm(particle_markers, weights, expected_markers, truth_mm, mask=None):
@@ -30,3 +30,26 @@ def particle_errors_mm(particle_markers, weights, expected_markers, truth_mm, ma
     errs = marker_error_mm(particle_markers, truth_mm[None], mask)
     w = jnp.asarray(weights) / jnp.sum(weights)
     return errs.min(), jnp.sum(w * errs), marker_error_mm(expected_markers, truth_mm, mask)
+
+
+#: Marker groups for per-body-part errors (names as in SPEC.md's table).
+BODY_PARTS: dict[str, tuple[str, ...]] = {
+    "torso_head": ("pelvis", "lhip", "rhip", "neck", "head"),
+    "left_arm": ("lshoulder", "lelbow", "lwrist"),
+    "right_arm": ("rshoulder", "relbow", "rwrist"),
+    "left_leg": ("lknee", "lfoot"),
+    "right_leg": ("rknee", "rfoot"),
+}
+
+
+def three_errors_mm(particle_points, weights, expected_points, truth, mask=None):
+    """Per frame (optimistic, weighted, expected) errors, batched over frames:
+    ``particle_points`` (F, N, M, d), ``weights`` (F, N), ``expected_points``
+    (F, M, d), ``truth`` (F, M, d), ``mask`` (F, M) or None."""
+    import numpy as np
+
+    m = None if mask is None else jnp.asarray(mask)[:, None, :]
+    err = np.asarray(marker_error_mm(particle_points, jnp.asarray(truth)[:, None], m))
+    w = np.asarray(weights) / np.sum(weights, axis=1, keepdims=True)
+    exp = np.asarray(marker_error_mm(expected_points, truth, None if mask is None else jnp.asarray(mask)))
+    return err.min(1), (w * err).sum(1), exp

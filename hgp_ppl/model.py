@@ -294,6 +294,10 @@ class HGPLVM:
             total = total + _gauss_logpdf(trace[node], mu, var)
         return total
 
+    def particle_parameters(self, observation) -> dict:
+        """Extra per-particle parameters the observation model asks for."""
+        return self.observation_model.particle_parameters(observation)
+
     def log_likelihood(self, marker_positions, observation: Observation, trace=None):
         return self.observation_model.log_likelihood(marker_positions, observation, trace)
 

@@ -13,6 +13,13 @@ markers and 0 for missing ones.  Each model is a small frozen dataclass whose
   pelvis may be shifted horizontally by ``trace["pelvis_offset"]`` (mm);
   with ``truncate_mm`` a marker's contribution stops growing beyond that
   distance (§5.3: 300 mm).
+
+An observation model may ask the sampler for extra per-particle parameters:
+``particle_parameters(observation)`` returns ``{name: (initial value,
+dispersion sd)}``; the APF initialises each particle's value with that sd and
+disperses it at every layer with the same rescaling as the latent noise.
+For :class:`Orthographic2D` this is the pelvis' horizontal image position
+(§5.2), initialised from the observed pelvis.
 """
 
 from __future__ import annotations
@@ -51,6 +58,9 @@ class Markers3D:
     def render(self, markers_mm, trace=None):
         return markers_mm
 
+    def particle_parameters(self, observation) -> dict:
+        return {}
+
 
 @dataclass(frozen=True)
 class Orthographic2D:
@@ -58,6 +68,15 @@ class Orthographic2D:
     scale: float = 1.0
     truncate_mm: float | None = None
     dims: int = 2
+    offset_dispersion_mm: float = 50.0  # sd of the pelvis-offset particle parameter at layer 1
+
+    def particle_parameters(self, observation) -> dict:
+        """The pelvis' horizontal offset (mm), from the observed pelvis (marker
+        0) or, if it is missing, the mean of the observed markers."""
+        u, m = observation.points[:, 0], observation.mask
+        mean_u = jnp.sum(u * m) / jnp.maximum(jnp.sum(m), 1.0)
+        start = jnp.where(m[0] > 0, u[0], mean_u) / self.scale
+        return {"pelvis_offset": (start, self.offset_dispersion_mm)}
 
     def render(self, markers_mm, trace=None):
         """Image positions (M, 2) = scale · (z + pelvis offset, y)."""

@@ -23,6 +23,10 @@ One frame, N particles, R annealing layers:
 ``noise="cumulative"`` (default) Σ_r = Σ · α_0 ··· α_r, with ``noise="layer"``
 Σ_r = Σ · α_r.  Back-off never goes below a node one of whose children moves
 only missing markers (§4.2, §5.3) unless ``respect_missing=False``.
+
+Extra per-particle parameters an observation model asks for (the pelvis
+offset of the 2D model, §5.2) start at their given value plus their sd and are
+dispersed at every layer with that sd rescaled like Σ.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import resampling
-from .base import Result, Sampler, expected_pose, run_frames_vmapped
+from .base import Result, Sampler, expected_pose, extra_parameters, run_frames_vmapped
 
 
 @dataclass(frozen=True)
@@ -179,6 +183,9 @@ def make(model, config: APFConfig | None = None, **options) -> Sampler:
         particles = {n: jnp.zeros((N, model.latent_dim(n))) for n in names}
         particles[root] = root_X[i] + jnp.sqrt(config.sigma) * jax.random.normal(k2, (N, root_X.shape[1]))
         particles["activity"] = root_act[i]
+        extras = extra_parameters(model, observation)
+        for key, (k_name, (start, sd)) in zip(jax.random.split(k2, len(extras) + 1)[1:], extras.items()):
+            particles[k_name] = start + sd * jax.random.normal(key, (N,))
         return APFState(particles, jnp.asarray(0, jnp.int32), observation)
 
     def weigh(state: APFState):
@@ -217,6 +224,11 @@ def make(model, config: APFConfig | None = None, **options) -> Sampler:
                     drawn = drawn[jax.random.permutation(perm_keys[n], N)]
                     eps = eps[jax.random.permutation(perm_keys[n], N)]
             new[n] = jnp.where(kept, chosen[n] + eps, jnp.where(fresh, drawn + eps, chosen[n]))
+        # Extra particle parameters (e.g. the pelvis offset) are dispersed with
+        # their own sd, rescaled like Σ.
+        extras = extra_parameters(model, state.observation)
+        for key, (k_name, (_, sd)) in zip(jax.random.split(k_noise, len(extras) + 1)[1:], extras.items()):
+            new[k_name] = chosen[k_name] + sd * jnp.sqrt(var / config.sigma) * jax.random.normal(key, (N,))
         info = APFInfo(beta, ess, ess / N, jnp.stack([in_f[n] for n in names]), var)
         return APFState(new, state.layer + 1, state.observation), info
 

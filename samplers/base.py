@@ -54,6 +54,8 @@ class ModelProtocol(Protocol):
     def markers(self, pose): ...
     def log_prior(self, trace: dict): ...
     def log_likelihood(self, marker_positions, observation, trace=None): ...
+    # Optional: ``particle_parameters(observation) -> {name: (initial, sd)}``,
+    # extra per-particle parameters of the observation model (see ``extra_parameters``).
     def logdensity(self, trace: dict, observation): ...
 
 
@@ -82,6 +84,13 @@ class Sampler(NamedTuple):
     step: Callable
     run: Callable
     run_frames: Callable
+
+
+def extra_parameters(model, observation) -> dict:
+    """The model's extra per-particle parameters for ``observation`` (none if
+    it declares none): ``{name: (initial value, dispersion sd)}``."""
+    fn = getattr(model, "particle_parameters", None)
+    return {} if fn is None else dict(fn(observation))
 
 
 def expected_pose(poses, weights):

@@ -150,3 +150,11 @@ def test_corrupt_and_mismatched_model_files(model, tmp_path):
     truncated.write_bytes(good.read_bytes()[:500])
     with pytest.raises(ParseError, match="truncated.npz"):
         HGPLVM.load(truncated)
+
+
+def test_marker_error_masks_per_frame():
+    truth = jnp.zeros((2, 3, 2))
+    pts = jnp.asarray([[[3.0, 4.0], [0.0, 0.0], [0.0, 10.0]], [[0.0, 1.0], [0.0, 2.0], [0.0, 3.0]]])
+    mask = jnp.asarray([[1.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(marker_error_mm(pts, truth, mask), [2.5, 3.0])
+    np.testing.assert_allclose(marker_error_mm(pts, truth), [5.0, 2.0])
