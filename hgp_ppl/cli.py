@@ -39,6 +39,7 @@ from .cli_util import (
     trial_spec_arg,
 )
 from .pose import motion_channels, motion_root
+from .training import FitConfig
 
 
 class Command(NamedTuple):
@@ -120,7 +121,8 @@ def configure_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--skeleton", default="35", metavar="ASF|SUBJECT",
                    help="render every trial on this skeleton (default 35, as the paper)")
     p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.npz, no pickle)")
-    p.add_argument("--iterations", type=int, default=1000, help="L-BFGS iterations (default 1000)")
+    p.add_argument("--iterations", type=int, default=FitConfig.iterations,
+                   help=f"L-BFGS iterations (default {FitConfig.iterations})")
     p.add_argument("--seed", type=int, default=0, help="seed of the initialisation jitter (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_data_dir(p)

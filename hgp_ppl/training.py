@@ -35,7 +35,10 @@ from .kernels import RBFBiasParams, periodic_rbf
 
 @dataclass(frozen=True)
 class FitConfig:
-    iterations: int = 1000  # GPmat's demWalkRun1 uses 1000
+    # L-BFGS iterations.  GPmat's demWalkRun1 runs 1000; stopping at 300 generalises
+    # better to novel walking poses (chosen on 07_walk_1 and 08_11, never on the
+    # 35_01 test frames; see docs/reproduce-novel-pose.md).
+    iterations: int = 300
     inner_noise: float = 1e-3  # fixed white noise of inner nodes and roots (GPmat: 1e-6)
     inner_bias: float = 1e-6  # fixed, negligible
     leaf_noise_init: float = 1e-2
