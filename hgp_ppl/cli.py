@@ -210,7 +210,9 @@ def run_estimate(args: argparse.Namespace) -> int:
 
 
 def configure_reproduce(p: argparse.ArgumentParser) -> None:
-    p.add_argument("experiment", choices=("novel-pose",), help="novel-pose: §5.1, novel poses from 3D mocap")
+    p.add_argument("experiment", choices=("novel-pose", "combined-pose", "occlusion"),
+                   help="novel-pose: §5.1, novel poses from 3D mocap; combined-pose: §5.2, walking whilst "
+                   "waving from 9 points in 2D; occlusion: §5.3, occluded right arm and lost knee in 2D")
     p.add_argument("--test", type=trial_spec_arg, metavar="TRIAL:START:STOP:STEP",
                    help="test frames (default: the protocol's, 35_01:1:358:4)")
     p.add_argument("--seeds", type=int, default=5, help="seeds 0..K-1 (default 5)")
@@ -224,6 +226,7 @@ def configure_reproduce(p: argparse.ArgumentParser) -> None:
 
 
 def run_reproduce(args: argparse.Namespace) -> int:
+    from .monocular import combined_pose, occlusion
     from .reproduce import format_table, novel_pose
 
     prog = f"{PROG} reproduce"
@@ -233,10 +236,13 @@ def run_reproduce(args: argparse.Namespace) -> int:
     if args.test is not None:
         name, frames = args.test
         test = name if frames is None else f"{name}:{frames.start}:{frames.stop}:{frames.step}"
-    result = novel_pose(data_dir=args.data_dir, test=test, seeds=args.seeds, particles=args.particles,
+    experiment, title = {"novel-pose": (novel_pose, "§5.1 novel poses from 3D mocap"),
+                         "combined-pose": (combined_pose, "§5.2 walking whilst waving, 9 points in 2D"),
+                         "occlusion": (occlusion, "§5.3 occluded right arm, lost knee, in 2D")}[args.experiment]
+    result = experiment(data_dir=args.data_dir, test=test, seeds=args.seeds, particles=args.particles,
                         layers=args.layers, plots_dir=args.plots, progress=not args.quiet,
                         use_cache=not args.no_cache)
-    print(f"§5.1 novel poses: train {', '.join(result['protocol']['train'])}; test {result['protocol']['test']}")
+    print(f"{title}: train {', '.join(result['protocol']['train'])}; test {result['protocol']['test']}")
     print(format_table(result))
     if args.plots:
         print("figures: " + ", ".join(result["plots"]))
@@ -255,7 +261,8 @@ COMMANDS: dict[str, Command] = {
     "train": Command("train an H-GPLVM, one root per --train activity", configure_train, run_train),
     "estimate": Command("estimate the poses of test frames with a sampler; errors in mm",
                         configure_estimate, run_estimate),
-    "reproduce": Command("reproduce an experiment of the paper (novel-pose: §5.1)",
+    "reproduce": Command("reproduce an experiment of the paper (novel-pose §5.1, combined-pose §5.2, "
+                         "occlusion §5.3)",
                          configure_reproduce, run_reproduce),
 }
 

@@ -210,3 +210,32 @@ def parse_trial_spec(spec: str) -> tuple[str, range | None]:
     trial, _, rest = spec.partition(":")
     split_trial_id(trial)
     return trial, (parse_frames(rest, what=f"trial spec {spec!r}") if rest else None)
+
+
+def splice(base: Trial, donor: Trial, bones, *, name: str | None = None) -> Trial:
+    """A composite trial: ``base`` with the channels of ``bones`` replaced, frame
+    by frame, by those of ``donor`` (cycled when ``donor`` is shorter).
+
+    Both trials must be rendered on the same skeleton.  Root values, frame
+    numbers and every other channel stay ``base``'s.  For §5.2's "walking whilst
+    waving"::
+
+        walk = load_trial("35_01", range(1, 358, 4), skeleton="35")
+        wave = load_trial("143_25", range(202, 263, 2), skeleton="35")
+        test = splice(walk, wave, LEAF_BONES["left_arm"])
+    """
+    from dataclasses import replace
+
+    if base.skeleton.bone_names != donor.skeleton.bone_names:
+        raise DataError(f"splice: {base.name} and {donor.name} are rendered on different skeletons")
+    if len(donor) == 0:
+        raise DataError(f"splice: donor trial {donor.name} has no frames")
+    kin_names = [f"{b.name}.{d}" for b in base.skeleton.bones for d in b.dofs]
+    cols = [i for i, n in enumerate(kin_names) if n.split(".")[0] in set(bones)]
+    unknown = set(bones) - {n.split(".")[0] for n in kin_names}
+    if unknown:
+        raise DataError(f"splice: bones without channels in {base.skeleton.path}: {', '.join(sorted(unknown))}")
+    rows = np.arange(len(base)) % len(donor)
+    channels = base.channels.copy()
+    channels[:, cols] = donor.channels[rows][:, cols]
+    return replace(base, name=name or f"{base.name}+{donor.name}", channels=channels)

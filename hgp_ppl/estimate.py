@@ -81,7 +81,10 @@ def parse_missing(names) -> np.ndarray:
     return mask
 
 
-def observation_model(kind: str, *, sigma_mm: float | None = None, truncate_mm: float | None = None):
+def observation_model(kind, *, sigma_mm: float | None = None, truncate_mm: float | None = None):
+    """``"3d"`` or ``"2d"`` (or an observation model, returned as it is)."""
+    if not isinstance(kind, str):
+        return kind
     if kind == "3d":
         return Markers3D(sigma_mm=sigma_mm or 50.0, truncate_mm=truncate_mm)
     if kind == "2d":

@@ -116,3 +116,36 @@ def ensure_dir(path) -> Path:
     p = Path(path)
     p.mkdir(parents=True, exist_ok=True)
     return p
+
+
+def plot_2d_overlay(path, skeleton, layout, frames, results: dict, rows, *, title=None):
+    """The 2D observation (observed points, noisy) with each method's expected
+    pose projected over it, one panel per frame.  ``results``: method ->
+    :class:`~hgp_ppl.estimate.Estimate`; ``rows``: which frames (indices)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(rows), figsize=(2.6 * len(rows), 4.2), squeeze=False)
+    truth_drawn = False
+    for name, r in results.items():
+        offsets = (r.weights * np.asarray(r.particles.get("pelvis_offset", np.zeros_like(r.weights)))).sum(1)
+        pts, bones = skeleton_segments(skeleton, r.expected_pose[rows], layout)
+        for ax, k, p in zip(axes[0], rows, pts):
+            for a, b in bones:
+                ax.plot(p[[a, b], 2] + offsets[k], p[[a, b], 1], color=COLOURS.get(name, "tab:green"), lw=1.4,
+                        label=LABELS.get(name, name) if (a, b) == bones[0] else None)
+            if not truth_drawn:
+                seen = r.mask[k] > 0
+                ax.scatter(r.observed_points[k, seen, 0], r.observed_points[k, seen, 1], s=28, marker="s",
+                           facecolors="none", edgecolors="limegreen", label="observed (2D)")
+        truth_drawn = True
+    for ax, f in zip(axes[0], frames):
+        ax.set_aspect("equal")
+        ax.set_title(f"frame {f}", fontsize=9)
+        ax.set_xlabel("z (mm)", fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes[0][0].set_ylabel("y (mm)", fontsize=8)
+    axes[0][0].legend(fontsize=7, loc="lower left")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

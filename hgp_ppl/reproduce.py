@@ -109,6 +109,12 @@ def summarise(runs: list[Estimate], seeds: list[int]) -> dict:
         out[f"{key}_sd"] = float(np.std(means, ddof=1)) if len(means) > 1 else 0.0
         out[f"{key}_per_seed"] = means
         out["per_frame"][key] = np.mean([getattr(r, key) for r in runs], axis=0).tolist()
+    for part in out.get("parts", {}):
+        for key in ERRORS:
+            out["parts"][part][key] = float(np.mean([np.mean(r.parts[part][key]) for r in runs]))
+    if "reprojection_error_mm" in out:
+        for key in ERRORS:
+            out["reprojection_error_mm"][key] = float(np.mean([np.mean(r.reprojection[key]) for r in runs]))
     out["seeds"] = list(seeds)
     out["logdensity_evaluations"] = int(np.mean([r.logdensity_evaluations for r in runs]))
     out["seconds"] = float(np.mean([r.seconds for r in runs]))
@@ -222,23 +228,45 @@ def novel_pose_plots(plots_dir, hg, test_trial, runs) -> list[str]:
     return written
 
 
+METHOD_LABELS = {"hgplvm_apf": "H-GPLVM + APF", "gpdm_apf": "GPDM + APF",
+                 "hgplvm_apf_flat": "H-GPLVM, full back-off"}
+ERRORS = ("optimistic_error_mm", "weighted_error_mm", "expected_error_mm")
+
+
 def format_table(result: dict) -> str:
-    """The results table beside the paper's numbers."""
-    m, paper = result["methods"], result["paper"]
-    lines = [f"{'method':<16} {'optimistic (mm)':>20} {'paper':>7} {'weighted (mm)':>20} {'paper':>7} "
-             f"{'expected pose (mm)':>20}"]
-    for key, label in (("hgplvm_apf", "H-GPLVM + APF"), ("gpdm_apf", "GPDM + APF")):
-        r = m[key]
-        lines.append(
-            f"{label:<16} {r['optimistic_error_mm']:>12.1f} ± {r['optimistic_error_mm_sd']:<5.1f} "
-            f"{paper[key]['optimistic_error_mm']:>7.1f} {r['weighted_error_mm']:>12.1f} ± "
-            f"{r['weighted_error_mm_sd']:<5.1f} {paper[key]['weighted_error_mm']:>7.1f} "
-            f"{r['expected_error_mm']:>12.1f} ± {r['expected_error_mm_sd']:<5.1f}")
-    refs = result["references"]
-    lines.append(f"references: nearest training frame {refs['nearest_training_frame_mm']:.1f} mm, "
-                 f"nearest frame per leaf {refs['nearest_frame_per_leaf_mm']:.1f} mm "
-                 f"(stated: {refs['stated']['nearest_training_frame_mm']} / {refs['stated']['nearest_frame_per_leaf_mm']})")
-    lines.append("mean ± sd over seeds " + ", ".join(map(str, m["hgplvm_apf"]["seeds"])) + "; stage wall times:")
-    for stage, s in result["stage_seconds"].items():
-        lines.append(f"  {stage:<52} {s:8.1f} s")
+    """The results table (mean ± sd over seeds), beside the paper's numbers where it has them."""
+    paper = result.get("paper", {})
+    head = f"{'method':<24}" + "".join(f"{h:>20}" for h in ("optimistic (mm)", "weighted (mm)", "expected (mm)"))
+    lines = [head + ("   paper opt / wtd" if paper else "")]
+    for key, r in result["methods"].items():
+        row = f"{METHOD_LABELS.get(key, key):<24}" + "".join(
+            f"{r[e]:>13.1f} ± {r[e + '_sd']:<4.1f}" for e in ERRORS)
+        if key in paper:
+            row += f"   {paper[key]['optimistic_error_mm']:.1f} / {paper[key]['weighted_error_mm']:.1f}"
+        lines.append(row)
+    first = next(iter(result["methods"].values()))
+    if "reprojection_error_mm" in first:
+        lines.append("2D reprojection error over observed markers (mm):")
+        for key, r in result["methods"].items():
+            lines.append(f"  {METHOD_LABELS.get(key, key):<22}" + "".join(
+                f"{r['reprojection_error_mm'][e]:>20.1f}" for e in ERRORS))
+    if first.get("parts"):
+        lines.append("3D error by body part (mm, optimistic / weighted / expected):")
+        for part in first["parts"]:
+            cells = []
+            for key, r in result["methods"].items():
+                p = r["parts"][part]
+                cells.append(f"{METHOD_LABELS.get(key, key)} {p[ERRORS[0]]:.1f} / {p[ERRORS[1]]:.1f} / {p[ERRORS[2]]:.1f}")
+            lines.append(f"  {part:<12} " + "   ".join(cells))
+    for label, value in result.get("highlights", {}).items():
+        lines.append(f"{label}: {value}")
+    refs = result.get("references")
+    if refs:
+        lines.append(f"references: nearest training frame {refs['nearest_training_frame_mm']:.1f} mm, "
+                     f"nearest frame per leaf {refs['nearest_frame_per_leaf_mm']:.1f} mm "
+                     f"(stated: {refs['stated']['nearest_training_frame_mm']} / "
+                     f"{refs['stated']['nearest_frame_per_leaf_mm']})")
+    lines.append("mean ± sd over seeds " + ", ".join(map(str, first["seeds"])) + "; stage wall times:")
+    for stage, sec in result["stage_seconds"].items():
+        lines.append(f"  {stage:<52} {sec:8.1f} s")
     return "\n".join(lines)
