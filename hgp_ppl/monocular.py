@@ -181,7 +181,8 @@ def monocular_plots(plots_dir, stem, skeleton, layout, trial, runs) -> list[str]
     p2 = out / f"{stem}_3d_second_view.png"
     rows = {"truth": np.asarray(trial.poses)[picks]}
     rows.update({m: r.expected_pose[picks] for m, r in first.items()})
-    plots.plot_stick_figures(p2, skeleton, layout, frames[picks], rows, view=(10.0, 0.0),
+    # azim 90: looking along the walking direction z, i.e. at right angles to the camera.
+    plots.plot_stick_figures(p2, skeleton, layout, frames[picks], rows, view=(10.0, 90.0),
                              title="3D expected poses seen from the front (the camera looked from the side)")
     return [str(p1), str(p2)]
 

@@ -11,8 +11,9 @@ import numpy as np
 
 from .kinematics import build, joint_positions
 
-COLOURS = {"truth": "k", "hgplvm_apf": "tab:blue", "gpdm_apf": "tab:red"}
-LABELS = {"truth": "ground truth", "hgplvm_apf": "H-GPLVM + APF", "gpdm_apf": "GPDM + APF"}
+COLOURS = {"truth": "k", "hgplvm_apf": "tab:blue", "gpdm_apf": "tab:red", "hgplvm_apf_flat": "tab:orange"}
+LABELS = {"truth": "ground truth", "hgplvm_apf": "H-GPLVM + APF", "gpdm_apf": "GPDM + APF",
+          "hgplvm_apf_flat": "full back-off"}
 
 
 def _plt():
