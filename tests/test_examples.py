@@ -57,3 +57,61 @@ def test_docs_snippets_run(data_dir, monkeypatch, tmp_path, capsys):
         exec(compile(block, f"docs/skeletons.md[python block {i}]", "exec"), namespace)  # noqa: S102 - our own docs
     out = capsys.readouterr().out
     assert "56.444" in out and "(31, 3)" in out
+
+
+def test_model_docs_snippets_run(data_dir, monkeypatch, tmp_path, capsys):
+    monkeypatch.setenv("HGP_PPL_DATA_DIR", str(data_dir))
+    monkeypatch.setenv("HGP_PPL_CACHE_DIR", str(tmp_path / "cache"))
+    text = (ROOT / "docs" / "model.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, re.DOTALL)
+    assert len(blocks) >= 12
+    namespace: dict = {}
+    for i, block in enumerate(blocks):
+        exec(compile(block, f"docs/model.md[python block {i}]", "exec"), namespace)  # noqa: S102 - our own docs
+    out = capsys.readouterr().out
+    assert "tree spec: leaf 'legs' owns no bones" in out
+    assert "(80, 2) [(40, 2), (40, 2)]" in out
+    assert "['left_arm', 'head', 'right_arm']" in out
+    assert "['left_leg', 'right_leg', 'left_arm', 'head', 'right_arm']" in out
+    assert "(50,) (15, 3) True" in out
+    assert "('86_07', '91_26') True" in out and "hgp-ppl-model 1" in out
+    assert float(namespace["err"].mean()) < 20.0
+
+
+def test_plot_latent_spaces_trains_and_draws(tmp_path, data_dir, capsys):
+    example = load_example("plot_latent_spaces")
+    out = tmp_path / "latent.png"
+    args = example.build_parser().parse_args(["--iterations", "20", "--out", str(out), "--grid", "8",
+                                              "--dpi", "30", "--data-dir", str(data_dir)])
+    assert args.train is None  # the two §5.1 cycles by default
+    example.main(args)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert out.stat().st_size > 1000
+    printed = capsys.readouterr().out
+    assert "10 latent spaces (2 roots) of 80 training frames; 20 L-BFGS iterations" in printed
+
+
+def test_plot_latent_spaces_layout_and_saved_model(tmp_path, model, capsys):
+    example = load_example("plot_latent_spaces")
+    rows = example.panels(model)
+    assert rows == [[("root", 0), ("root", 1)],
+                    [("lower_body", 0), ("abdomen", 0), ("upper_body", 0)],
+                    [("left_leg", 0), ("right_leg", 0), ("left_arm", 0), ("head", 0), ("right_arm", 0)]]
+    trajs = example.latent_trajectories(model)
+    assert trajs["root", 0].shape == trajs["left_arm", 1].shape == (40, 2)
+    np.testing.assert_array_equal(trajs["head", 1], model.trained.latents["head"][40:])
+    # The shading is finite wherever it is drawn, for leaves, inner nodes and roots.
+    import jax
+    import jax.numpy as jnp
+
+    xs = jnp.asarray(np.random.default_rng(0).normal(size=(16, 2)), jnp.float32)
+    for node, a in (("root", 1), ("upper_body", 0), ("head", 0)):
+        v = np.asarray(jax.vmap(example.log_variance_fn(model, node, a))(xs))
+        assert np.all(np.isfinite(v))
+    path = tmp_path / "m.npz"
+    model.save(path)
+    out = tmp_path / "from_file.png"
+    example.main(example.build_parser().parse_args(["--model", str(path), "--out", str(out), "--dpi", "30",
+                                                    "--no-variance"]))
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert f"loaded from {path}" in capsys.readouterr().out
