@@ -99,7 +99,7 @@ def sampler_options(name: str, model, *, particles: int, layers: int) -> dict:
     budget = particles * layers
     if name == "emcee":
         dim = sum(model.latent_dim(n) for n in model.node_names)
-        walkers = 2 * dim + 2
+        walkers = 2 * dim + 4  # emcee needs more than twice the dimension (+1 for a 2D pelvis offset)
         steps = max(2, budget // (walkers * len(model.activities)))
         return {"num_walkers": walkers, "num_steps": steps}
     if name == "smc":
@@ -176,18 +176,20 @@ def estimate(
     keys = jax.random.split(key, n)
     chunks = [np.arange(lo, min(lo + CHUNK, n)) for lo in range(0, n, CHUNK)]
     padded = [np.concatenate([i, np.full(CHUNK - len(i), i[-1])]) for i in chunks]  # one shape, one compile
-    start = time.perf_counter()
-    jax.block_until_ready(s.run_frames(keys[padded[0]], jax.tree.map(lambda x: x[padded[0]], obs)))
-    compile_seconds = time.perf_counter() - start
-    results = []
-    start = time.perf_counter()
+    # The first chunk pays for compilation: its excess over the other chunks'
+    # median is reported as compilation, the rest as search.
+    chunk_seconds, results = [], []
     bar = tqdm(total=n, desc=f"{sampler} search", unit="frame", disable=not progress)
     for idx, pad in zip(chunks, padded):
-        r = s.run_frames(keys[pad], jax.tree.map(lambda x: x[pad], obs))
+        start = time.perf_counter()
+        r = jax.block_until_ready(s.run_frames(keys[pad], jax.tree.map(lambda x: x[pad], obs)))
+        chunk_seconds.append(time.perf_counter() - start)
         results.append(jax.tree.map(lambda x: np.asarray(x)[: len(idx)], r))
         bar.update(len(idx))
     bar.close()
-    seconds = time.perf_counter() - start
+    typical = float(np.median(chunk_seconds[1:])) if len(chunk_seconds) > 1 else 0.0
+    compile_seconds = max(0.0, chunk_seconds[0] - typical)
+    seconds = float(np.sum(chunk_seconds)) - compile_seconds
     res = jax.tree.map(lambda *xs: np.concatenate(xs), *results)
     pm = np.asarray(jax.vmap(jax.vmap(model.markers))(jnp.asarray(res.poses)))
     em = np.asarray(jax.vmap(model.markers)(jnp.asarray(res.expected_pose)))

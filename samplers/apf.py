@@ -123,7 +123,6 @@ def make(model, config: APFConfig | None = None, **options) -> Sampler:
     """The APF for ``model`` (see :class:`APFConfig` for the options)."""
     config = config or APFConfig(**options)
     names = tuple(model.node_names)
-    index = {n: i for i, n in enumerate(names)}
     parent = {n: model.parent(n) for n in names}
     depth = {n: d for d, level in enumerate(model.levels) for n in level}
     leaf = {n: not model.children(n) for n in names}

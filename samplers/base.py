@@ -13,8 +13,8 @@ Every sampler is built by a factory ``make(model, **options) -> Sampler``:
 - ``run(rng_key, observation) -> Result`` runs the whole search for one frame;
 - ``run_frames(rng_keys, observations) -> Result`` runs independent frames,
   one key per frame (so a frame's answer does not depend on which other
-  frames share its batch), batched: a leading frame axis on every field of
-  the result.
+  frames share its batch; a single key is split, see :func:`frame_keys`),
+  batched: a leading frame axis on every field of the result.
 
 Factories are registered by name (:func:`register`, :func:`get`); third-party
 packages add theirs through the ``hgp_ppl.samplers`` entry-point group, whose
@@ -97,9 +97,26 @@ def expected_pose(poses, weights):
     return jnp.sum(weights[:, None] * poses, axis=0)
 
 
+def frame_keys(rng_keys, num_frames: int):
+    """One key per frame: ``rng_keys`` as given if it holds one per frame, else
+    the single key split ``num_frames`` ways."""
+    keys = rng_keys if hasattr(rng_keys, "dtype") else jnp.asarray(rng_keys)
+    typed = jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key)
+    if jnp.ndim(keys) == (0 if typed else 1):
+        return jax.random.split(keys, num_frames)
+    if keys.shape[0] != num_frames:
+        raise ValueError(f"{keys.shape[0]} keys for {num_frames} frames")
+    return keys
+
+
 def run_frames_vmapped(run: Callable) -> Callable:
     """``run_frames`` for a pure-JAX ``run``: one jitted vmap over frames."""
-    return jax.jit(jax.vmap(run))
+    batched = jax.jit(jax.vmap(run))
+
+    def run_frames(rng_keys, observations):
+        return batched(frame_keys(rng_keys, jax.tree.leaves(observations)[0].shape[0]), observations)
+
+    return run_frames
 
 
 def run_frames_looped(run: Callable) -> Callable:

@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .base import Result, Sampler, expected_pose, extra_parameters
+from .base import Result, Sampler, expected_pose, extra_parameters, frame_keys
 
 # ---------------------------------------------------------------- flat traces
 
@@ -160,18 +160,6 @@ class EmceeInfo(NamedTuple):
 def _numpy_seeds(rng_key, num: int):
     """``num`` ``RandomState`` seeds (four uint32 words each) drawn from a JAX key."""
     return jax.vmap(lambda k: jax.random.bits(k, (4,), jnp.uint32))(jax.random.split(rng_key, num))
-
-
-def frame_keys(rng_keys, num_frames: int):
-    """One key per frame: ``rng_keys`` as given if it holds one per frame, else
-    the single key split ``num_frames`` ways."""
-    keys = rng_keys if hasattr(rng_keys, "dtype") else jnp.asarray(rng_keys)
-    typed = jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key)
-    if jnp.ndim(keys) == (0 if typed else 1):
-        return jax.random.split(keys, num_frames)
-    if keys.shape[0] != num_frames:
-        raise ValueError(f"{keys.shape[0]} keys for {num_frames} frames")
-    return keys
 
 
 def make(model, *, num_walkers: int | None = None, num_steps: int = 100, activity: int | None = None,

@@ -66,7 +66,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import resampling
-from .base import Result, Sampler, expected_pose, extra_parameters
+from .base import Result, Sampler, expected_pose, extra_parameters, frame_keys
 
 LOG_2PI = float(np.log(2 * np.pi))
 TARGET_ACCEPTANCE = 0.234
@@ -356,16 +356,6 @@ def make(model, config: SMCConfig | None = None, **options) -> Sampler:
     def run_frames(rng_keys, observations) -> Result:
         """``run`` vmapped over frames.  ``rng_keys``: one key per frame, or a
         single key, split into one per frame."""
-        return batched(_frame_keys(rng_keys, jax.tree.leaves(observations)[0].shape[0]), observations)
+        return batched(frame_keys(rng_keys, jax.tree.leaves(observations)[0].shape[0]), observations)
 
     return Sampler("smc", jax.jit(init), jax.jit(step), jax.jit(run), run_frames)
-
-
-def _frame_keys(rng_keys, num_frames: int):
-    keys = rng_keys if hasattr(rng_keys, "dtype") else jnp.asarray(rng_keys)
-    typed = jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key)
-    if jnp.ndim(keys) == (0 if typed else 1):
-        return jax.random.split(keys, num_frames)
-    if keys.shape[0] != num_frames:
-        raise ValueError(f"{keys.shape[0]} keys for {num_frames} frames")
-    return keys

@@ -142,8 +142,12 @@ def test_missing_files(capsys, tmp_path, data_dir, files35):
     assert "other.asf" in msg
     msg = run_bad(capsys, ["markers", *files35, "--data-dir", str(tmp_path / "nowhere")])
     assert "nowhere" in msg
-    msg = run_bad(capsys, ["markers", *files35, "--frames", "1:3", "--out", str(tmp_path / "no" / "x.json")])
-    assert "x.json" in msg
+    (tmp_path / "afile").write_text("")  # a file where the output's folder should be
+    msg = run_bad(capsys, ["markers", *files35, "--frames", "1:3", "--out", str(tmp_path / "afile" / "x.json")])
+    assert "afile" in msg
+    # A missing output folder is created.
+    assert main(["markers", *files35, "--frames", "1:3", "--out", str(tmp_path / "new" / "x.json")]) == 0
+    assert (tmp_path / "new" / "x.json").is_file()
 
 
 def test_unknown_subject_offline(capsys, tmp_path, monkeypatch, files35):
