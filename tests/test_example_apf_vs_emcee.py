@@ -1,0 +1,28 @@
+"""The APF-vs-emcee tutorial example runs end to end with tiny arguments."""
+
+import argparse
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "apf_vs_emcee.py"
+
+
+def test_apf_vs_emcee_example(model, data_dir, tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location("apf_vs_emcee", EXAMPLE)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    path = tmp_path / "m.npz"
+    model.save(path)
+    out = tmp_path / "cmp.png"
+    args = argparse.Namespace(frame=101, particles=20, layers=4, iterations=10, model=str(path), seed=0,
+                              out=str(out), data_dir=str(data_dir))
+    results = mod.main(args)
+    text = capsys.readouterr().out
+    assert "apf" in text and "emcee" in text and "R-hat" in text
+    assert out.is_file()
+    apf, emcee = results["apf"][0], results["emcee"][0]
+    assert int(apf.logdensity_evaluations) == 80
+    assert int(emcee.logdensity_evaluations) == 40 * (2 + 1) * 2  # walkers × (steps + 1) × activities, floored at 2 steps
+    assert np.isclose(float(apf.weights.sum()), 1.0, atol=1e-5)
