@@ -174,8 +174,9 @@ def estimate(
     points = image + noise_mm * np.asarray(jax.random.normal(noise_key, image.shape))
     obs = jax.vmap(observe)(jnp.asarray(points, jnp.float32), jnp.asarray(masks))
     keys = jax.random.split(key, n)
-    chunks = [np.arange(lo, min(lo + CHUNK, n)) for lo in range(0, n, CHUNK)]
-    padded = [np.concatenate([i, np.full(CHUNK - len(i), i[-1])]) for i in chunks]  # one shape, one compile
+    size = max(1, min(CHUNK, -(-n // 2)))  # at least two chunks, so compilation can be told apart
+    chunks = [np.arange(lo, min(lo + size, n)) for lo in range(0, n, size)]
+    padded = [np.concatenate([i, np.full(size - len(i), i[-1])]) for i in chunks]  # one shape, one compile
     # The first chunk pays for compilation: its excess over the other chunks'
     # median is reported as compilation, the rest as search.
     chunk_seconds, results = [], []
