@@ -1,10 +1,12 @@
 """H-GPLVM throughput: training time, and log-density evaluations per second.
 
 Training: the two §5.1 cycles (``86_07:2052:2212:4`` and ``91_26:1288:1448:4``,
-80 frames, two roots) with the default 1000 L-BFGS iterations.  A 1-iteration
-fit is timed first: it is the set-up, the XLA compilation of the objective and
-its gradient (every ``fit`` call compiles afresh) and one iteration, so
-"optimisation" is the full fit minus that.
+80 frames, two roots) with 1000 L-BFGS iterations (GPmat's count; the library's
+default, ``FitConfig.iterations``, is 300).  A 1-iteration fit is timed first:
+the set-up, the XLA compilation of the objective and its gradient (every
+``fit`` call compiles afresh) and one iteration, so "optimisation" is the full
+fit minus that.  An earlier 1-iteration fit takes the one-time costs of the
+first call (imports, helper compilations), reported on their own.
 
 Evaluation: ``jax.jit(jax.vmap(f))`` over batches of random traces drawn with
 ``model.sample`` (activities alternating), for ``f`` = ``model.logdensity``
@@ -54,15 +56,16 @@ def best_time(fn, args, repeats: int) -> float:
 
 
 def time_training(specs, iterations: int, data_dir=None):
-    """(trials, trained model, seconds of the 1-iteration fit, seconds of the full fit)."""
+    """(trials, trained model, seconds of the first 1-iteration fit, of a second
+    1-iteration fit, and of the full fit).  The first call also pays one-time
+    costs (SciPy and tqdm imports, small helper compilations)."""
     trials = load_training_trials(specs, skeleton="35", data_dir=data_dir)
-    t0 = time.perf_counter()
-    fit(trials, config=FitConfig(iterations=1), progress=False)
-    one = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    trained = fit(trials, config=FitConfig(iterations=iterations), progress=False)
-    full = time.perf_counter() - t0
-    return trials, trained, one, full
+    times = []
+    for n in (1, 1, iterations):
+        t0 = time.perf_counter()
+        trained = fit(trials, config=FitConfig(iterations=n), progress=False)
+        times.append(time.perf_counter() - t0)
+    return trials, trained, *times
 
 
 def random_traces(model: HGPLVM, n: int, seed: int = 0):
@@ -104,7 +107,7 @@ def main(args):
         model = HGPLVM.load(args.model)
         print(f"model {args.model}: activities {', '.join(model.activities)} (training not timed)")
     else:
-        trials, trained, one, full = time_training(args.train, args.iterations, args.data_dir)
+        trials, trained, first, one, full = time_training(args.train, args.iterations, args.data_dir)
         model = HGPLVM(trained, trials[0].skeleton)
         n_it = len(trained.objective) - 1
         err = np.asarray(model.reconstruction_error_mm())
@@ -112,6 +115,7 @@ def main(args):
               f"({trained.poses.shape[0]} frames, {len(trials)} roots)\n")
         print(f"| {'stage':40} | {'seconds':>8} |")
         print(f"|{'-' * 42}|{'-' * 10}|")
+        print(f"| {'first call only: imports, one-time costs':40} | {first - one:8.2f} |")
         print(f"| {'set-up + compile + 1 iteration':40} | {one:8.2f} |")
         print(f"| {f'optimisation ({n_it} iterations)':40} | {full - one:8.2f} |")
         print(f"| {'  per iteration (ms)':40} | {1e3 * (full - one) / max(n_it - 1, 1):8.2f} |")

@@ -43,7 +43,8 @@ TRAIN_SPECS = ("86_07:2052:2212:4", "91_26:1288:1448:4")
 COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
 
 
-def get_model(specs=TRAIN_SPECS, *, iterations: int = 1000, model_path=None, data_dir=None) -> HGPLVM:
+def get_model(specs=TRAIN_SPECS, *, iterations: int = FitConfig.iterations, model_path=None,
+              data_dir=None) -> HGPLVM:
     """A saved model (``model_path``) or a freshly trained one, one root per spec."""
     if model_path is not None:
         return HGPLVM.load(model_path)
@@ -149,7 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--train", action="append", default=None, metavar="TRIAL:START:STOP:STEP",
                         help="a training activity, repeatable (default: the two §5.1 cycles "
                         f"{' and '.join(TRAIN_SPECS)})")
-    parser.add_argument("--iterations", type=int, default=1000, help="L-BFGS iterations (default 1000)")
+    parser.add_argument("--iterations", type=int, default=FitConfig.iterations,
+                        help=f"L-BFGS iterations (default {FitConfig.iterations}, the library's)")
     parser.add_argument("--model", default=None, metavar="FILE",
                         help="reuse this saved model instead of training")
     parser.add_argument("--out", default="latent_spaces.png", metavar="FILE.png", help="PNG to write")

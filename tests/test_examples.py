@@ -74,6 +74,7 @@ def test_model_docs_snippets_run(data_dir, monkeypatch, tmp_path, capsys):
     assert "['left_arm', 'head', 'right_arm']" in out
     assert "['left_leg', 'right_leg', 'left_arm', 'head', 'right_arm']" in out
     assert "(50,) (15, 3) True" in out
+    assert "{} 50.0" in out  # particle parameters: none in 3D, the pelvis offset in 2D
     assert "('86_07', '91_26') True" in out and "hgp-ppl-model 1" in out
     assert float(namespace["err"].mean()) < 20.0
 
