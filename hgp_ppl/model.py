@@ -192,9 +192,17 @@ class HGPLVM:
         parent = self.tree.parent(node)
         if parent is None:
             raise ValueError("the root has no parent: use log_root_prior or root_training_latents")
-        post = self._root_posterior(activity) if parent == self.tree.root else self._posts[parent]
-        mu, var = predict(post, jnp.asarray(parent_latent))
         lo, hi = self._slices[node]
+        x = jnp.asarray(parent_latent)
+        if parent != self.tree.root:
+            mu, var = predict(self._posts[parent], x)
+            return mu[lo:hi], var[lo:hi]
+        # Predict under every root and pick the activity's answer: with the
+        # activity batched (one per particle), gathering a few outputs is far
+        # cheaper than gathering each particle's copy of a root posterior.
+        preds = [predict(self._root_posterior(a), x) for a in range(len(self.trained.activities))]
+        mu = jnp.stack([p[0] for p in preds])[activity]
+        var = jnp.stack([p[1] for p in preds])[activity]
         return mu[lo:hi], var[lo:hi]
 
     def pose_conditional(self, leaf: str, latent):

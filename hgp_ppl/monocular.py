@@ -22,17 +22,15 @@ pelvis and dispersed at every layer.
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 
 from .data import load_trial, parse_trial_spec, splice
-from .estimate import estimate, prepare
 from .kinematics import MARKER_NAMES
 from .metrics import BODY_PARTS
 from .observation import Orthographic2D
 from .pose import LEAF_BONES
-from .reproduce import Protocol, StageTimes, summarise, trained_models
+from .reproduce import Protocol, StageTimes, run_methods, summarise, trained_models
 
 #: The paper's 9 WSL feature points (§5.2): hands, feet, knees, head, right shoulder, pelvis.
 NINE_POINTS = ("lwrist", "rwrist", "lfoot", "rfoot", "lknee", "rknee", "head", "rshoulder", "pelvis")
@@ -60,22 +58,6 @@ def _test_trial(spec, skeleton, data_dir):
     return load_trial(name, frames, skeleton=skeleton, data_dir=data_dir)
 
 
-def _run(methods: dict, trial, masks, seeds, particles, layers, progress, times, noise_mm):
-    runs = {}
-    for label, (model, obs_model, options) in methods.items():
-        prepared = prepare(model, "apf", particles=particles, layers=layers, observation=obs_model,
-                           options=options)
-        runs[label] = []
-        for s in seeds:
-            start = time.perf_counter()
-            runs[label].append(estimate(model, trial, seed=s, masks=masks, noise_mm=noise_mm, progress=progress,
-                                        prepared=prepared))
-            times.add(f"{label}: compile + search", start)
-        times.seconds[f"{label}: search (per seed, after compilation)"] = float(
-            np.mean([r.seconds for r in runs[label]]))
-    return runs
-
-
 def combined_pose(*, data_dir=None, test: str | None = None, seeds: int = 5, particles: int = 100,
                   layers: int = 10, noise_mm: float = 10.0, plots_dir=None, progress=True, use_cache=True,
                   fit_config=None, gpdm_config=None) -> dict:
@@ -93,7 +75,7 @@ def combined_pose(*, data_dir=None, test: str | None = None, seeds: int = 5, par
     masks = np.tile(_mask(visible=NINE_POINTS), (len(trial), 1))
     cam = Orthographic2D(sigma_mm=noise_mm)
     seed_list = list(range(seeds))
-    runs = _run({"hgplvm_apf": (hg, cam, None), "gpdm_apf": (gp, cam, None)}, trial, masks, seed_list,
+    runs = run_methods({"hgplvm_apf": (hg, cam, None), "gpdm_apf": (gp, cam, None)}, trial, masks, seed_list,
                 particles, layers, progress, times, noise_mm)
     methods = {m: summarise(rs, seed_list) for m, rs in runs.items()}
     result = {
@@ -130,7 +112,7 @@ def occlusion(*, data_dir=None, test: str | None = None, seeds: int = 5, particl
     masks[lost, MARKER_NAMES.index("rknee")] = 0.0
     cam = Orthographic2D(sigma_mm=noise_mm, truncate_mm=TRUNCATE_MM)
     seed_list = list(range(seeds))
-    runs = _run({"hgplvm_apf": (hg, cam, None), "hgplvm_apf_flat": (hg, cam, {"respect_missing": False})},
+    runs = run_methods({"hgplvm_apf": (hg, cam, None), "hgplvm_apf_flat": (hg, cam, {"respect_missing": False})},
                 trial, masks, seed_list, particles, layers, progress, times, noise_mm)
     methods = {m: summarise(rs, seed_list) for m, rs in runs.items()}
     knee = MARKER_NAMES.index("rknee")
@@ -187,4 +169,4 @@ def monocular_plots(plots_dir, stem, skeleton, layout, trial, runs) -> list[str]
     return [str(p1), str(p2)]
 
 
-__all__ = ["combined_pose", "occlusion", "NINE_POINTS", "RIGHT_ARM", "BODY_PARTS"]
+__all__ = ["BODY_PARTS", "NINE_POINTS", "RIGHT_ARM", "combined_pose", "occlusion"]

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .data import cache_dir, parse_trial_spec
-from .estimate import Estimate, estimate
+from .estimate import Estimate, estimate, prepare
 
 PAPER_NOVEL_POSE = {
     "hgplvm_apf": {"optimistic_error_mm": 52.6, "weighted_error_mm": 62.0},
@@ -122,12 +122,29 @@ def summarise(runs: list[Estimate], seeds: list[int]) -> dict:
     return out
 
 
+def run_methods(methods: dict, trial, masks, seeds, particles, layers, progress, times, noise_mm=None) -> dict:
+    """Each method — ``label: (model, observation model or kind, sampler options)`` —
+    over every seed on ``trial``, compiling its APF once; ``{label: [Estimate per seed]}``."""
+    runs = {}
+    for label, (model, obs_model, options) in methods.items():
+        prepared = prepare(model, "apf", particles=particles, layers=layers, observation=obs_model,
+                           options=options)
+        runs[label] = []
+        for s in seeds:
+            start = time.perf_counter()
+            runs[label].append(estimate(model, trial, seed=s, masks=masks, noise_mm=noise_mm, progress=progress,
+                                        prepared=prepared))
+            times.add(f"{label}: compile + search", start)
+        times.seconds[f"{label}: search (per seed, after compilation)"] = float(
+            np.mean([r.seconds for r in runs[label]]))
+    return runs
+
+
 def novel_pose(*, data_dir=None, test: str | None = None, seeds: int = 5, particles: int = 100,
                layers: int = 10, plots_dir=None, progress=True, use_cache=True, fit_config=None,
                gpdm_config=None) -> dict:
     """§5.1: the whole reproduction; returns the JSON-ready result."""
     from .data import load_trial
-    from .estimate import prepare
 
     protocol = dataclasses.replace(NOVEL_POSE, test=test or NOVEL_POSE.test, seeds=seeds,
                                    particles=particles, layers=layers)
@@ -138,16 +155,8 @@ def novel_pose(*, data_dir=None, test: str | None = None, seeds: int = 5, partic
     name, frames = parse_trial_spec(protocol.test)
     test_trial = load_trial(name, frames, skeleton=trials[0].skeleton, data_dir=data_dir)
     seed_list = list(range(seeds))
-    runs = {"hgplvm_apf": [], "gpdm_apf": []}
-    for method, model in (("hgplvm_apf", hg), ("gpdm_apf", gp)):
-        prepared = prepare(model, "apf", particles=particles, layers=layers)  # one compilation per method
-        for s in seed_list:
-            start = time.perf_counter()
-            r = estimate(model, test_trial, seed=s, progress=progress, prepared=prepared)
-            times.add(f"{method}: compile + search", start)
-            runs[method].append(r)
-        times.seconds[f"{method}: search (per seed, after compilation)"] = float(
-            np.mean([r.seconds for r in runs[method]]))
+    runs = run_methods({"hgplvm_apf": (hg, "3d", None), "gpdm_apf": (gp, "3d", None)}, test_trial, None,
+                       seed_list, particles, layers, progress, times)
     methods = {m: summarise(rs, seed_list) for m, rs in runs.items()}
     refs = reference_errors(hg, test_trial)
     result = {

@@ -99,10 +99,13 @@ def pca_embed(Y: np.ndarray, q: int) -> np.ndarray:
 
 def _leaf_data(tree: TreeSpec, layout_names: tuple[str, ...], poses: np.ndarray):
     channels, means, scales, Ys = {}, {}, {}, {}
+    owners = {n.split(".")[0] for n in layout_names}
     for leaf, bones in tree.leaf_bones().items():
+        unknown = [b for b in bones if b not in owners]
+        if unknown:
+            raise DataError(f"leaf {leaf!r}: bone(s) {', '.join(unknown)} have no channels in the pose vector "
+                            f"(bones with channels: {', '.join(sorted(owners))})")
         idx = np.array([i for i, n in enumerate(layout_names) if n.split(".")[0] in bones])
-        if idx.size == 0:
-            raise DataError(f"leaf {leaf!r}: its bones {bones} have no channels in the pose vector")
         Y = poses[:, idx]
         mu, sd = Y.mean(0), Y.std(0)
         sd = np.where(sd < 1e-4, 1.0, sd)

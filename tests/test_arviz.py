@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from toy_models import ToyModel, toy_observation
+from toy_models import ToyModel, TwoRootToy, toy_observation
 
 from samplers import apf, diagnostics
 from samplers import emcee as se
@@ -14,16 +14,6 @@ from samplers import emcee as se
 with warnings.catch_warnings():
     warnings.simplefilter("ignore", FutureWarning)
     import arviz as az
-
-
-class TwoRootToy(ToyModel):
-    activities = ("left", "right")
-
-    def root_training_latents(self):
-        return self._grid, (jnp.arange(self._grid.shape[0]) >= 40).astype(jnp.int32)
-
-    def training_trace(self, i):
-        return {"root": self._grid[i], "activity": jnp.asarray(int(i >= 40), jnp.int32)}
 
 
 OBS = toy_observation([1.3, -0.7])

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from toy_models import ToyModel, toy_observation
+from toy_models import ToyModel, TwoRootToy, toy_observation
 
 from hgp_ppl.metrics import marker_error_mm
 from hgp_ppl.observation import Orthographic2D, observe
@@ -15,18 +15,6 @@ from samplers import base
 from samplers import emcee as se
 
 BURN = 100
-
-
-class TwoRootToy(ToyModel):
-    """The Gaussian toy with two "activities": the grid's first 40 rows tagged 0, the rest 1."""
-
-    activities = ("left", "right")
-
-    def root_training_latents(self):
-        return self._grid, (jnp.arange(self._grid.shape[0]) >= 40).astype(jnp.int32)
-
-    def training_trace(self, i):
-        return {"root": self._grid[i], "activity": jnp.asarray(int(i >= 40), jnp.int32)}
 
 
 class RightHalfToy(ToyModel):

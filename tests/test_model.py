@@ -158,3 +158,14 @@ def test_marker_error_masks_per_frame():
     mask = jnp.asarray([[1.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
     np.testing.assert_allclose(marker_error_mm(pts, truth, mask), [2.5, 3.0])
     np.testing.assert_allclose(marker_error_mm(pts, truth), [5.0, 2.0])
+
+
+def test_a_tree_with_an_unknown_bone_is_refused(train_trials):
+    from hgp_ppl.errors import DataError
+    from hgp_ppl.hierarchy import tree_from_parents
+    from hgp_ppl.training import FitConfig, fit
+
+    tree = tree_from_parents({"root": None, "legs": "root", "rest": "root"},
+                             {"legs": ("lfemur", "rfemurr"), "rest": ("lowerback",)})
+    with pytest.raises(DataError, match="rfemurr"):
+        fit(train_trials, tree=tree, config=FitConfig(iterations=2), progress=False)

@@ -82,5 +82,17 @@ class ToyModel:
         return np.asarray(obs_point) / self.lik_var / precision, np.eye(2) / precision
 
 
+class TwoRootToy(ToyModel):
+    """The Gaussian toy with two "activities": the grid's first 40 rows tagged 0, the rest 1."""
+
+    activities = ("left", "right")
+
+    def root_training_latents(self):
+        return self._grid, (jnp.arange(self._grid.shape[0]) >= 40).astype(jnp.int32)
+
+    def training_trace(self, i):
+        return {"root": self._grid[i], "activity": jnp.asarray(int(i >= 40), jnp.int32)}
+
+
 def toy_observation(point):
     return ToyObservation(jnp.asarray(point, jnp.float32)[None, :], jnp.ones(1))
