@@ -74,7 +74,7 @@ def apf_vs_emcee(model, trial):
 
 
 def main(args):
-    from hgp_ppl.data import parse_trial_spec, load_trial
+    from hgp_ppl.data import load_trial, parse_trial_spec
     from hgp_ppl.reproduce import NOVEL_POSE, trained_models
 
     stages(args.data_dir)

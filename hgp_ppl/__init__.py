@@ -9,7 +9,22 @@ from .pose import LEAF_BONES, PoseLayout, pose_layout
 __version__ = "0.1.0"
 
 __all__ = [
-    "Bone", "Motion", "Skeleton", "parse_amc", "parse_asf", "Trial", "load_skeleton",
-    "load_trial", "parse_trial_spec", "DataError", "ParseError", "MARKER_NAMES", "MARKERS",
-    "joint_positions", "markers", "LEAF_BONES", "PoseLayout", "pose_layout",
+    "LEAF_BONES",
+    "MARKERS",
+    "MARKER_NAMES",
+    "Bone",
+    "DataError",
+    "Motion",
+    "ParseError",
+    "PoseLayout",
+    "Skeleton",
+    "Trial",
+    "joint_positions",
+    "load_skeleton",
+    "load_trial",
+    "markers",
+    "parse_amc",
+    "parse_asf",
+    "parse_trial_spec",
+    "pose_layout",
 ]

@@ -395,7 +395,7 @@ class Motion:
             )
         return np.asarray(rows, dtype=int)
 
-    def select(self, frames) -> "Motion":
+    def select(self, frames) -> Motion:
         """The sub-motion of the given AMC frame numbers, in the order given."""
         rows = self.rows(frames)
         return Motion(

@@ -183,9 +183,10 @@ def estimate(
     bar = tqdm(total=n, desc=f"{sampler} search", unit="frame", disable=not progress)
     for idx, pad in zip(chunks, padded):
         start = time.perf_counter()
-        r = jax.block_until_ready(s.run_frames(keys[pad], jax.tree.map(lambda x: x[pad], obs)))
+        r = jax.block_until_ready(s.run_frames(keys[pad], jax.tree.map(lambda x, p=pad: x[p], obs)))
         chunk_seconds.append(time.perf_counter() - start)
-        results.append(jax.tree.map(lambda x: np.asarray(x)[: len(idx)], r))
+        keep = len(idx)
+        results.append(jax.tree.map(lambda x, k=keep: np.asarray(x)[:k], r))
         bar.update(len(idx))
     bar.close()
     typical = float(np.median(chunk_seconds[1:])) if len(chunk_seconds) > 1 else 0.0

@@ -183,7 +183,7 @@ class GPDMModel:
     def markers_of(self) -> dict:
         return {"root": tuple(range(len(MARKER_NAMES)))}
 
-    def with_observation_model(self, observation_model) -> "GPDMModel":
+    def with_observation_model(self, observation_model) -> GPDMModel:
         import copy
 
         other = copy.copy(self)

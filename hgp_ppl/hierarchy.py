@@ -124,7 +124,7 @@ class TreeSpec:
                 for n in self.nodes]
 
     @classmethod
-    def from_json(cls, items: list[dict]) -> "TreeSpec":
+    def from_json(cls, items: list[dict]) -> TreeSpec:
         return cls(tuple(NodeSpec(d["name"], d["parent"], int(d["latent_dim"]), tuple(d["bones"]))
                          for d in items))
 

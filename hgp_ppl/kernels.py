@@ -29,7 +29,7 @@ class RBFBiasParams(NamedTuple):
 
 
 def default_params(*, variance=1.0, inverse_width=1.0, bias=0.1, noise=1e-2) -> RBFBiasParams:
-    f = lambda v: jnp.log(jnp.asarray(v, dtype=float))  # noqa: E731
+    f = lambda v: jnp.log(jnp.asarray(v, dtype=float))
     return RBFBiasParams(f(variance), f(inverse_width), f(bias), f(noise))
 
 

@@ -57,7 +57,7 @@ class HGPLVM:
         with jax.enable_x64(True):
             posts = self._posteriors(trained)
         # Posteriors were computed in float64; store them in the default dtype.
-        cast = lambda t: jax.tree.map(lambda v: jnp.asarray(np.asarray(v)), t)  # noqa: E731
+        cast = lambda t: jax.tree.map(lambda v: jnp.asarray(np.asarray(v)), t)
         self._posts = {n: cast(p) for n, p in posts.items() if n != tree.root}
         self._root_post = cast(posts[tree.root])
         self._slices = {}
@@ -76,7 +76,7 @@ class HGPLVM:
         self._root_count = jnp.asarray([len(x) for x in trained.root_latents], self._root_X.dtype)
         self._q_root = q
 
-    def with_observation_model(self, observation_model) -> "HGPLVM":
+    def with_observation_model(self, observation_model) -> HGPLVM:
         """The same trained model with another observation model (shares arrays)."""
         import copy
 
@@ -92,7 +92,7 @@ class HGPLVM:
         save_model(path, self.trained, self.skeleton, extra)
 
     @classmethod
-    def load(cls, path, **kwargs) -> "HGPLVM":
+    def load(cls, path, **kwargs) -> HGPLVM:
         from .io import load_model
 
         trained, skeleton, _ = load_model(path)

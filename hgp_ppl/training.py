@@ -20,7 +20,7 @@ paper is silent:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import jax
 import jax.numpy as jnp
@@ -85,7 +85,7 @@ class TrainedHGPLVM:
 def pca_embed(Y: np.ndarray, q: int) -> np.ndarray:
     """First ``q`` principal components of ``Y``, each scaled to unit variance."""
     Yc = Y - Y.mean(0)
-    U, S, _ = np.linalg.svd(Yc, full_matrices=False)
+    U, _, _ = np.linalg.svd(Yc, full_matrices=False)
     X = U[:, :q] * np.sqrt(Y.shape[0])
     if X.shape[1] < q:  # fewer outputs than latent dims
         X = np.concatenate([X, np.zeros((Y.shape[0], q - X.shape[1]))], axis=1)
@@ -253,14 +253,14 @@ def _optimise(tree, config, activities, leaf_Y, latents, roots, kernels, root_ke
     from jax.flatten_util import ravel_pytree
     from tqdm.auto import tqdm
 
-    as64 = lambda tree_: jax.tree.map(lambda v: jnp.asarray(v, jnp.float64), tree_)  # noqa: E731
+    as64 = lambda tree_: jax.tree.map(lambda v: jnp.asarray(v, jnp.float64), tree_)
     leaf_Y = as64(leaf_Y)
     dyn_chol = [jnp.linalg.cholesky(dynamics_covariance(a.rows[1] - a.rows[0], config)) for a in activities]
     flat0, unravel = ravel_pytree(as64((latents, roots, kernels, root_kernels)))
 
     @jax.jit
     def value_and_grad(flat):
-        f = lambda v: negative_log_posterior(unravel(v), tree=tree, config=config,  # noqa: E731
+        f = lambda v: negative_log_posterior(unravel(v), tree=tree, config=config,
                                              activities=activities, leaf_Y=leaf_Y, dyn_chol=dyn_chol)
         return jax.value_and_grad(f)(flat)
 
@@ -293,7 +293,7 @@ def _optimise(tree, config, activities, leaf_Y, latents, roots, kernels, root_ke
     bar.close()
     converged = bool(result.success) and result.nit < config.iterations
     params = unravel(jnp.asarray(result.x))
-    to_np = lambda tree_: jax.tree.map(lambda v: np.asarray(v, np.float64), tree_)  # noqa: E731
+    to_np = lambda tree_: jax.tree.map(lambda v: np.asarray(v, np.float64), tree_)
     latents, roots, kernels, root_kernels = to_np(params)
     kernels = {n: RBFBiasParams(*k) for n, k in kernels.items()}
     root_kernels = [RBFBiasParams(*k) for k in root_kernels]
@@ -303,7 +303,3 @@ def _optimise(tree, config, activities, leaf_Y, latents, roots, kernels, root_ke
     root_kernels = [k._replace(log_bias=_log(config.inner_bias), log_noise=_log(config.inner_noise))
                     for k in root_kernels]
     return np.asarray(history), converged, (latents, list(roots), kernels, root_kernels)
-
-
-def with_config(trained: TrainedHGPLVM, **changes) -> TrainedHGPLVM:
-    return replace(trained, config=replace(trained.config, **changes))

@@ -177,13 +177,13 @@ def make(model, config: APFConfig | None = None, **options) -> Sampler:
     batched_loglik = jax.vmap(loglik, in_axes=(0, None))
 
     def init(rng_key, observation) -> APFState:
-        k1, k2 = jax.random.split(rng_key)
+        k1, k2, k3 = jax.random.split(rng_key, 3)
         i = jax.random.randint(k1, (N,), 0, root_X.shape[0])
         particles = {n: jnp.zeros((N, model.latent_dim(n))) for n in names}
         particles[root] = root_X[i] + jnp.sqrt(config.sigma) * jax.random.normal(k2, (N, root_X.shape[1]))
         particles["activity"] = root_act[i]
         extras = extra_parameters(model, observation)
-        for key, (k_name, (start, sd)) in zip(jax.random.split(k2, len(extras) + 1)[1:], extras.items()):
+        for key, (k_name, (start, sd)) in zip(jax.random.split(k3, max(1, len(extras))), extras.items()):
             particles[k_name] = start + sd * jax.random.normal(key, (N,))
         return APFState(particles, jnp.asarray(0, jnp.int32), observation)
 
@@ -226,7 +226,8 @@ def make(model, config: APFConfig | None = None, **options) -> Sampler:
         # Extra particle parameters (e.g. the pelvis offset) are dispersed with
         # their own sd, rescaled like Σ.
         extras = extra_parameters(model, state.observation)
-        for key, (k_name, (_, sd)) in zip(jax.random.split(k_noise, len(extras) + 1)[1:], extras.items()):
+        k_extra = jax.random.fold_in(k_noise, len(names))
+        for key, (k_name, (_, sd)) in zip(jax.random.split(k_extra, max(1, len(extras))), extras.items()):
             new[k_name] = chosen[k_name] + sd * jnp.sqrt(var / config.sigma) * jax.random.normal(key, (N,))
         info = APFInfo(beta, ess, ess / N, jnp.stack([in_f[n] for n in names]), var)
         return APFState(new, state.layer + 1, state.observation), info
