@@ -177,7 +177,8 @@ def make(model, config: APFConfig | None = None, **options) -> Sampler:
     batched_loglik = jax.vmap(loglik, in_axes=(0, None))
 
     def init(rng_key, observation) -> APFState:
-        k1, k2, k3 = jax.random.split(rng_key, 3)
+        k1, k2 = jax.random.split(rng_key)
+        k3 = jax.random.fold_in(k2, 1)  # extra parameters: a key of their own
         i = jax.random.randint(k1, (N,), 0, root_X.shape[0])
         particles = {n: jnp.zeros((N, model.latent_dim(n))) for n in names}
         particles[root] = root_X[i] + jnp.sqrt(config.sigma) * jax.random.normal(k2, (N, root_X.shape[1]))
