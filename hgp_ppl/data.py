@@ -104,8 +104,10 @@ def _parse_asf_cached(path: str, mtime: float) -> Skeleton:
     return parse_asf(path)
 
 
-def load_skeleton(subject: str | Skeleton, *, data_dir: str | os.PathLike | None = None) -> Skeleton:
-    """The ASF skeleton of CMU subject ``subject`` (e.g. ``"35"``), or a path to an ASF."""
+def load_skeleton(subject: str | Skeleton, *, data_dir: str | os.PathLike | None = None,
+                  downloadable: bool = True) -> Skeleton:
+    """The ASF skeleton of CMU subject ``subject`` (e.g. ``"35"``), or a path to an ASF.
+    With ``downloadable=False`` a skeleton missing locally is an error, not a download."""
     if isinstance(subject, Skeleton):
         return subject
     subject = str(subject)
@@ -114,7 +116,7 @@ def load_skeleton(subject: str | Skeleton, *, data_dir: str | os.PathLike | None
     else:
         if not subject.isdigit():
             raise DataError(f"subject {subject!r}: expected a CMU subject number such as 35, or an .asf path")
-        path = find_file(subject, f"{subject}.asf", data_dir_override=data_dir)
+        path = find_file(subject, f"{subject}.asf", data_dir_override=data_dir, downloadable=downloadable)
     if not path.is_file():
         raise DataError(f"{path}: no such skeleton file")
     return _parse_asf_cached(str(path), path.stat().st_mtime)
@@ -173,18 +175,13 @@ def load_trial(
     ``skeleton`` (a subject id, path or Skeleton; default the trial's own)."""
     subject, stem = split_trial_id(trial)
     downloadable = bool(_CMU_ID.match(stem))
-    source = load_skeleton_for(subject, data_dir, downloadable)
+    source = load_skeleton(subject, data_dir=data_dir, downloadable=downloadable)
     amc = find_file(subject, f"{stem}.amc", data_dir_override=data_dir, downloadable=downloadable)
     motion = _parse_amc_cached(str(amc), amc.stat().st_mtime, source)
     if frames is not None:
         motion = motion.select(list(frames))
     target = source if skeleton is None else load_skeleton(skeleton, data_dir=data_dir)
     return render_on(motion, target, name=stem, source=source)
-
-
-def load_skeleton_for(subject: str, data_dir, downloadable: bool) -> Skeleton:
-    path = find_file(subject, f"{subject}.asf", data_dir_override=data_dir, downloadable=downloadable)
-    return _parse_asf_cached(str(path), path.stat().st_mtime)
 
 
 @lru_cache(maxsize=32)

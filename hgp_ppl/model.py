@@ -69,8 +69,7 @@ class HGPLVM:
                 start += q
         n_max = max(len(x) for x in trained.root_latents)
         q = tree.node(tree.root).latent_dim
-        self._root_X = jnp.asarray(np.stack([np.pad(x, ((0, n_max - len(x)), (0, 0)), constant_values=_PAD)
-                                             for x in trained.root_latents]))
+        self._root_X = self._root_post.X  # (activities, n_max, q), padded far away
         self._root_mask = jnp.asarray(np.stack([np.arange(n_max) < len(x) for x in trained.root_latents]),
                                       dtype=self._root_X.dtype)
         self._root_count = jnp.asarray([len(x) for x in trained.root_latents], self._root_X.dtype)
