@@ -2,8 +2,10 @@
 
 A model file is a NumPy ``.npz`` archive (read with ``allow_pickle=False``)
 holding the arrays and one ``meta.json`` entry: the JSON description (format
-name and version, the tree, the activities, the training configuration and
-the skeleton).  A corrupt, truncated or mismatched file raises
+name and version, the tree, the activities, the training configuration,
+whether training converged, the skeleton and the caller's ``extra``
+metadata).  The GPDM baseline has its own file format
+(:func:`hgp_ppl.gpdm.save_gpdms`).  A corrupt, truncated or mismatched file raises
 :class:`~hgp_ppl.errors.ParseError` naming the file and the problem.
 """
 
@@ -20,7 +22,7 @@ from .acclaim import Bone, Skeleton
 from .errors import ParseError
 from .hierarchy import TreeSpec
 from .kernels import RBFBiasParams
-from .training import Activity, FitConfig, TrainedHGPLVM
+from .state import Activity, FitConfig, TrainedHGPLVM
 
 FORMAT = "hgp-ppl-model"
 VERSION = 1

@@ -1,10 +1,15 @@
-"""Covariance functions as pure JAX functions of log-parameterised parameters.
+"""Covariance functions as pure JAX functions.
 
-Every positive parameter is stored as its logarithm, so an unconstrained
-optimiser can move it freely.  A kernel maps two sets of inputs
-``(N, q)``, ``(M, q)`` to an ``(N, M)`` matrix; the white-noise term is added
-by the GP node (:mod:`hgp_ppl.gp`), not here, so that predictive covariances can
-include or leave out the noise explicitly.
+The kernels whose parameters training learns (:func:`rbf`, :func:`bias`,
+:func:`rbf_bias` and :class:`RBFBiasParams`, white noise included) take each
+positive parameter as its logarithm, so an unconstrained optimiser can move it
+freely.  :func:`periodic_rbf`, only ever used with fixed values (the roots'
+dynamics prior), takes plain ones: variance, lengthscale and period.
+
+A kernel maps two sets of inputs ``(N, q)``, ``(M, q)`` to an ``(N, M)``
+matrix; the white-noise term is added by the GP node (:mod:`hgp_ppl.gp`), not
+here, so that predictive covariances can include or leave out the noise
+explicitly.
 
 - RBF: ``σ² exp(−γ/2 ‖x − x'‖²)`` (``γ`` is the inverse width, as in GPmat)
 - bias: ``b`` (a constant offset shared by all inputs)
@@ -26,11 +31,6 @@ class RBFBiasParams(NamedTuple):
     log_inverse_width: jnp.ndarray  # γ
     log_bias: jnp.ndarray  # b
     log_noise: jnp.ndarray  # white noise variance β⁻¹
-
-
-def default_params(*, variance=1.0, inverse_width=1.0, bias=0.1, noise=1e-2) -> RBFBiasParams:
-    f = lambda v: jnp.log(jnp.asarray(v, dtype=float))
-    return RBFBiasParams(f(variance), f(inverse_width), f(bias), f(noise))
 
 
 def sq_dist(x1, x2):
@@ -55,10 +55,6 @@ def rbf_bias(params: RBFBiasParams, x1, x2):
 def rbf_bias_diag(params: RBFBiasParams, x):
     """Diagonal of :func:`rbf_bias` at ``x`` (N, q) -> (N,)."""
     return jnp.full(x.shape[:1], jnp.exp(params.log_variance) + jnp.exp(params.log_bias))
-
-
-def white(x1, log_noise):
-    return jnp.exp(log_noise) * jnp.eye(x1.shape[0])
 
 
 def periodic_rbf(t1, t2, *, variance=1.0, lengthscale=1.0, period=2.0 * jnp.pi):

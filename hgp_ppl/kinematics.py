@@ -1,4 +1,4 @@
-"""Forward kinematics in JAX, in the Acclaim convention of SPEC.md.
+"""Forward kinematics in JAX, in the Acclaim convention (docs/skeletons.md).
 
 For bone b with parent p, axis rotation C_b (ASF ``axis``, applied in its
 order) and motion rotation M_b (AMC values, applied in the ``dof`` order)::
@@ -25,7 +25,7 @@ from .acclaim import Skeleton
 
 AXES = "xyz"
 
-#: The 15 markers of SPEC.md, in order, as (name, bone, "start" | "end").
+#: The 15 markers (docs/skeletons.md), in order, as (name, bone, "start" | "end").
 MARKERS: tuple[tuple[str, str, str], ...] = (
     ("pelvis", "root", "end"),
     ("lhip", "lfemur", "start"),
@@ -163,7 +163,7 @@ def build(skeleton: Skeleton, bones: tuple[str, ...] | None = None) -> Kinematic
     f = jnp.asarray
     rots_np = np.asarray(rots).reshape(len(keep), 3, 3)
     return Kinematics(
-        axis_rot=f(np.asarray(rots).reshape(len(keep), 3, 3)),
+        axis_rot=f(rots_np),
         offset_mm=f(np.asarray(offsets).reshape(len(keep), 3)),
         # C·R(θ)·Cᵀ = C E Cᵀ + cos θ (I − C E Cᵀ) + sin θ C K Cᵀ: conjugating the
         # generators once here saves two matrix products per bone and pose.
@@ -232,7 +232,7 @@ def marker_rows(kin: Kinematics, markers=MARKERS) -> tuple[int, ...]:
 
 
 def markers(kin: Kinematics, channels, root=None):
-    """The 15 SPEC markers (15, 3) in mm for one pose (see :func:`joint_positions`)."""
+    """The 15 markers (15, 3) in mm for one pose (see :func:`joint_positions`)."""
     rows = np.asarray(marker_rows(kin))
     return joint_positions(kin, channels, root)[rows]
 

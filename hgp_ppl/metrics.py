@@ -1,4 +1,4 @@
-"""Error measures of SPEC.md, in millimetres.
+"""Error measures, in millimetres (docs/reproduce-novel-pose.md).
 
 - marker error of a pose: mean over the 15 markers of the Euclidean distance
   to the ground-truth marker;
@@ -21,18 +21,7 @@ def marker_error_mm(markers_mm, truth_mm, mask=None):
     return jnp.sum(d * mask, -1) / jnp.sum(mask, -1)
 
 
-def particle_errors_mm(particle_markers, weights, expected_markers, truth_mm, mask=None):
-    """(optimistic, weighted, expected-pose) errors of one frame's particle set.
-
-    ``particle_markers`` (N, M, 3), ``weights`` (N,) (normalised here),
-    ``expected_markers`` (M, 3): the markers of the weighted mean pose.
-    """
-    errs = marker_error_mm(particle_markers, truth_mm[None], mask)
-    w = jnp.asarray(weights) / jnp.sum(weights)
-    return errs.min(), jnp.sum(w * errs), marker_error_mm(expected_markers, truth_mm, mask)
-
-
-#: Marker groups for per-body-part errors (names as in SPEC.md's table).
+#: Marker groups for per-body-part errors (the groups of docs/combined-pose.md).
 BODY_PARTS: dict[str, tuple[str, ...]] = {
     "torso_head": ("pelvis", "lhip", "rhip", "neck", "head"),
     "left_arm": ("lshoulder", "lelbow", "lwrist"),

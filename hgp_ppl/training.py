@@ -20,8 +20,6 @@ paper is silent:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -31,53 +29,8 @@ from .errors import DataError
 from .gp import log_marginal_likelihood
 from .hierarchy import TreeSpec, cmu_tree
 from .kernels import RBFBiasParams, periodic_rbf
-
-
-@dataclass(frozen=True)
-class FitConfig:
-    # L-BFGS iterations.  GPmat's demWalkRun1 runs 1000; stopping at 300 generalises
-    # better to novel walking poses (chosen on 07_walk_1 and 08_11, never on the
-    # 35_01 test frames; see docs/reproduce-novel-pose.md).
-    iterations: int = 300
-    inner_noise: float = 1e-3  # fixed white noise of inner nodes and roots (GPmat: 1e-6)
-    inner_bias: float = 1e-6  # fixed, negligible
-    leaf_noise_init: float = 1e-2
-    dynamics_noise: float = 1e-5
-    dynamics_inverse_width: float = 1.0
-    dynamics_variance: float = 1.0
-    tolerance: float = 1e-9  # L-BFGS-B ftol: relative objective change that counts as converged
-    chunk: int = 25  # iterations between progress-bar postfix updates and callbacks
-    seed: int = 0
-    init_jitter: float = 1e-4  # seeded perturbation of the PCA initialisation (breaks ties)
-
-
-@dataclass
-class Activity:
-    """One training activity: its name, AMC frame numbers and rows in the stacked data."""
-
-    name: str
-    frame_numbers: np.ndarray
-    rows: tuple[int, int]  # [start, stop) in the stacked training frames
-
-
-@dataclass
-class TrainedHGPLVM:
-    """Everything a trained model is: plain NumPy arrays and a tree (saveable)."""
-
-    tree: TreeSpec
-    activities: list[Activity]
-    poses: np.ndarray  # (N, P) training poses, pose-vector order
-    leaf_channels: dict[str, np.ndarray]  # leaf -> pose-vector indices
-    leaf_mean: dict[str, np.ndarray]
-    leaf_scale: dict[str, np.ndarray]
-    latents: dict[str, np.ndarray]  # non-root node -> (N, q)
-    root_latents: list[np.ndarray]  # per activity (N_a, q)
-    kernels: dict[str, RBFBiasParams]  # non-root node -> params (NumPy leaves)
-    root_kernels: list[RBFBiasParams]
-    config: FitConfig
-    objective: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per iteration
-    converged: bool = False
-
+from .optimise import minimise
+from .state import Activity, FitConfig, TrainedHGPLVM
 
 # ---------------------------------------------------------------- PCA
 
@@ -169,13 +122,15 @@ def fit(
     rng = np.random.default_rng(config.seed)
     latents, roots = _initial_latents(tree, leaf_Y, [a.rows for a in activities], q_of, rng, config.init_jitter)
 
-    def init_kernel(leaf: bool) -> RBFBiasParams:
-        if leaf:
-            return RBFBiasParams(_log(1.0), _log(1.0), _log(0.1), _log(config.leaf_noise_init))
-        return RBFBiasParams(_log(1.0), _log(1.0), _log(config.inner_bias), _log(config.inner_noise))
-
-    kernels = {n: init_kernel(tree.is_leaf(n)) for n in tree.names if n != tree.root}
-    root_kernels = [init_kernel(False) for _ in activities]
+    # Leaves learn all four kernel parameters; inner nodes and roots only the
+    # RBF's: their bias and noise come from the config (``inner_kernel``).  Those
+    # two fixed entries still sit in the optimised vector (gradient exactly 0):
+    # dropping them changes L-BFGS-B's rounding (its dot products run over the
+    # whole vector), and with it the trained model.
+    leaf_kernel = RBFBiasParams(_log(1.0), _log(1.0), _log(0.1), _log(config.leaf_noise_init))
+    inner = RBFBiasParams(_log(1.0), _log(1.0), _log(config.inner_bias), _log(config.inner_noise))
+    kernels = {n: leaf_kernel if tree.is_leaf(n) else inner for n in tree.names if n != tree.root}
+    root_kernels = [inner for _ in activities]
 
     with jax.enable_x64(True):
         history, converged, (latents, roots, kernels, root_kernels) = _optimise(
@@ -209,9 +164,12 @@ def load_training_trials(specs, *, skeleton="35", data_dir=None) -> list[Trial]:
     return trials
 
 
-def fixed_inner(p: RBFBiasParams, config: FitConfig) -> RBFBiasParams:
-    """Inner-node kernel parameters with the fixed noise and bias put back."""
-    return p._replace(log_bias=jnp.log(config.inner_bias), log_noise=jnp.log(config.inner_noise))
+def inner_kernel(p: RBFBiasParams, config: FitConfig, log=jnp.log) -> RBFBiasParams:
+    """The kernel of an inner node or root: the learned RBF part of ``p``
+    (variance, inverse width) with the fixed bias and noise of ``config``;
+    whatever bias and noise ``p`` holds is ignored.  ``log`` is ``jnp.log`` in
+    the objective, ``np.log``-like for the saved NumPy parameters."""
+    return RBFBiasParams(p.log_variance, p.log_inverse_width, log(config.inner_bias), log(config.inner_noise))
 
 
 def dynamics_covariance(n: int, config: FitConfig):
@@ -223,7 +181,13 @@ def dynamics_covariance(n: int, config: FitConfig):
 
 
 def negative_log_posterior(params, *, tree: TreeSpec, config: FitConfig, activities, leaf_Y, dyn_chol):
-    """The MAP objective: −[Σ_nodes log p(outputs | latents) + Σ_roots log p_dyn(X_root)]."""
+    """The MAP objective: −[Σ_nodes log p(outputs | latents) + Σ_roots log p_dyn(X_root)].
+
+    ``params`` is ``(latents, root_latents, kernels, root_kernels)``, every
+    kernel an :class:`RBFBiasParams`; for inner nodes and roots only the RBF
+    part counts, their bias and noise are the config's fixed values
+    (:func:`inner_kernel`), so their gradient is exactly 0.
+    """
     latents, roots, kernels, root_kernels = params
     total = 0.0
     for name in tree.names:
@@ -233,14 +197,14 @@ def negative_log_posterior(params, *, tree: TreeSpec, config: FitConfig, activit
             Y, p = leaf_Y[name], kernels[name]
         else:
             Y = jnp.concatenate([latents[c] for c in tree.children(name)], axis=1)
-            Y, p = Y - Y.mean(0), fixed_inner(kernels[name], config)
+            Y, p = Y - Y.mean(0), inner_kernel(kernels[name], config)
         total = total + log_marginal_likelihood(p, latents[name], Y)
     Yroot = jnp.concatenate([latents[c] for c in tree.children(tree.root)], axis=1)
     for a, act in enumerate(activities):
         lo, hi = act.rows
         Y = Yroot[lo:hi] - Yroot[lo:hi].mean(0)
         X = roots[a]
-        total = total + log_marginal_likelihood(fixed_inner(root_kernels[a], config), X, Y)
+        total = total + log_marginal_likelihood(inner_kernel(root_kernels[a], config), X, Y)
         L = dyn_chol[a]
         alpha = jax.scipy.linalg.cho_solve((L, True), X)
         total = total - 0.5 * jnp.sum(X * alpha) - X.shape[1] * jnp.sum(jnp.log(jnp.diag(L)))
@@ -248,10 +212,8 @@ def negative_log_posterior(params, *, tree: TreeSpec, config: FitConfig, activit
 
 
 def _optimise(tree, config, activities, leaf_Y, latents, roots, kernels, root_kernels, progress, callback):
-    """L-BFGS (SciPy's L-BFGS-B) on the jitted float64 objective and gradient."""
-    import scipy.optimize
+    """L-BFGS (:func:`~hgp_ppl.optimise.minimise`) on the jitted float64 objective and gradient."""
     from jax.flatten_util import ravel_pytree
-    from tqdm.auto import tqdm
 
     as64 = lambda tree_: jax.tree.map(lambda v: jnp.asarray(v, jnp.float64), tree_)
     leaf_Y = as64(leaf_Y)
@@ -264,42 +226,17 @@ def _optimise(tree, config, activities, leaf_Y, latents, roots, kernels, root_ke
                                              activities=activities, leaf_Y=leaf_Y, dyn_chol=dyn_chol)
         return jax.value_and_grad(f)(flat)
 
-    def fun(x):
-        v, g = value_and_grad(jnp.asarray(x))
-        v = float(v)
-        if not np.isfinite(v):
-            raise FloatingPointError(
-                f"training diverged (objective {v}) after {len(history)} iterations; "
-                "try a larger inner_noise or fewer iterations"
-            )
-        return v, np.asarray(g, dtype=np.float64)
-
-    history: list[float] = []
-    bar = tqdm(total=config.iterations, desc="training H-GPLVM", unit="it", disable=not progress)
-
-    def on_iteration(intermediate_result):
-        history.append(float(intermediate_result.fun))
-        bar.update(1)
-        if len(history) % config.chunk == 0:
-            bar.set_postfix(objective=f"{history[-1]:.6g}")
-            if callback is not None:
-                callback(len(history), history[-1])
-
-    history.append(fun(np.asarray(flat0))[0])
-    result = scipy.optimize.minimize(
-        fun, np.asarray(flat0), jac=True, method="L-BFGS-B", callback=on_iteration,
-        options={"maxiter": config.iterations, "ftol": config.tolerance, "gtol": 1e-8, "maxcor": 20},
+    x, history, converged = minimise(
+        value_and_grad, flat0, iterations=config.iterations, tolerance=config.tolerance, gtol=1e-8, maxcor=20,
+        record_initial=True, progress=progress, desc="training H-GPLVM", chunk=config.chunk,
+        callback=callback, name_for_errors="training",
+        hint="; try a larger inner_noise or fewer iterations",
     )
-    bar.close()
-    converged = bool(result.success) and result.nit < config.iterations
-    params = unravel(jnp.asarray(result.x))
+    params = unravel(jnp.asarray(x))
     to_np = lambda tree_: jax.tree.map(lambda v: np.asarray(v, np.float64), tree_)
     latents, roots, kernels, root_kernels = to_np(params)
-    kernels = {n: RBFBiasParams(*k) for n, k in kernels.items()}
-    root_kernels = [RBFBiasParams(*k) for k in root_kernels]
-    for n in kernels:
-        if not tree.is_leaf(n):
-            kernels[n] = kernels[n]._replace(log_bias=_log(config.inner_bias), log_noise=_log(config.inner_noise))
-    root_kernels = [k._replace(log_bias=_log(config.inner_bias), log_noise=_log(config.inner_noise))
-                    for k in root_kernels]
-    return np.asarray(history), converged, (latents, list(roots), kernels, root_kernels)
+    # Saved kernels are full RBFBiasParams, the inner ones with their fixed bias and noise.
+    kernels = {n: RBFBiasParams(*k) if tree.is_leaf(n) else inner_kernel(k, config, _log)
+               for n, k in kernels.items()}
+    root_kernels = [inner_kernel(k, config, _log) for k in root_kernels]
+    return history, converged, (latents, list(roots), kernels, root_kernels)

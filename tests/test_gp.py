@@ -9,7 +9,6 @@ from scipy.stats import multivariate_normal
 from hgp_ppl import gp, kernels
 
 
-
 @pytest.fixture
 def small():
     rng = np.random.default_rng(0)
@@ -41,6 +40,7 @@ def test_predictive_mean_and_variance_match_closed_form(small):
         post = gp.posterior(p, jnp.asarray(X), jnp.asarray(Y), mean, scale)
         mu, var = gp.predict(post, jnp.asarray(x))
         mu_nf, var_nf = gp.predict(post, jnp.asarray(x), include_noise=False)
+    np.testing.assert_array_equal(mu_nf, mu)  # the noise changes the variance only
     K = numpy_kernel(X, X, 1.3, 0.7, 0.2) + (0.05 + gp.JITTER) * np.eye(7)
     k = numpy_kernel(x[None], X, 1.3, 0.7, 0.2)[0]
     ref_mu = mean + scale * (k @ np.linalg.solve(K, Y))
@@ -105,7 +105,7 @@ def test_training_objective_gradient_matches_finite_differences(train_trials):
     with jax.enable_x64(True):
         dyn = [jnp.linalg.cholesky(training.dynamics_covariance(8, cfg)) for _ in acts]
         flat, unravel = ravel_pytree(jax.tree.map(jnp.asarray, (lat, roots, kern, rk)))
-        f = jax.jit(lambda v: training.negative_log_posterior(  # noqa: E731
+        f = jax.jit(lambda v: training.negative_log_posterior(
             unravel(v), tree=tree, config=cfg, activities=acts,
             leaf_Y=jax.tree.map(jnp.asarray, leaf_Y), dyn_chol=dyn))
         g = np.asarray(jax.grad(f)(flat))

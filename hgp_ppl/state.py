@@ -1,0 +1,89 @@
+"""What a trained model is: its configuration and its parameters, as plain data.
+
+These dataclasses are what training (:mod:`hgp_ppl.training`,
+:mod:`hgp_ppl.gpdm`) produces and what saving, loading, plotting and the
+models read.  They live apart from the trainers so that those readers do not
+import the training code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .hierarchy import TreeSpec
+from .kernels import RBFBiasParams
+
+# ---------------------------------------------------------------- H-GPLVM
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    # L-BFGS iterations.  GPmat's demWalkRun1 runs 1000; stopping at 300 generalises
+    # better to novel walking poses (chosen on 07_walk_1 and 08_11, never on the
+    # 35_01 test frames; see docs/reproduce-novel-pose.md).
+    iterations: int = 300
+    inner_noise: float = 1e-3  # fixed white noise of inner nodes and roots (GPmat: 1e-6)
+    inner_bias: float = 1e-6  # fixed, negligible
+    leaf_noise_init: float = 1e-2
+    dynamics_noise: float = 1e-5
+    dynamics_inverse_width: float = 1.0
+    dynamics_variance: float = 1.0
+    tolerance: float = 1e-9  # L-BFGS-B ftol: relative objective change that counts as converged
+    chunk: int = 25  # iterations between progress-bar postfix updates and callbacks
+    seed: int = 0
+    init_jitter: float = 1e-4  # seeded perturbation of the PCA initialisation (breaks ties)
+
+
+@dataclass
+class Activity:
+    """One training activity: its name, AMC frame numbers and rows in the stacked data."""
+
+    name: str
+    frame_numbers: np.ndarray
+    rows: tuple[int, int]  # [start, stop) in the stacked training frames
+
+
+@dataclass
+class TrainedHGPLVM:
+    """Everything a trained model is: plain NumPy arrays and a tree (saveable)."""
+
+    tree: TreeSpec
+    activities: list[Activity]
+    poses: np.ndarray  # (N, P) training poses, pose-vector order
+    leaf_channels: dict[str, np.ndarray]  # leaf -> pose-vector indices
+    leaf_mean: dict[str, np.ndarray]
+    leaf_scale: dict[str, np.ndarray]
+    latents: dict[str, np.ndarray]  # non-root node -> (N, q)
+    root_latents: list[np.ndarray]  # per activity (N_a, q)
+    # Non-root node -> params (NumPy leaves).  Inner nodes and roots hold their
+    # fixed bias and noise (``config.inner_bias``, ``config.inner_noise``) too.
+    kernels: dict[str, RBFBiasParams]
+    root_kernels: list[RBFBiasParams]
+    config: FitConfig
+    # The objective (negative log posterior) at the start, then after each iteration.
+    objective: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    converged: bool = False
+
+
+# ---------------------------------------------------------------- GPDM
+
+
+@dataclass(frozen=True)
+class GPDMConfig:
+    iterations: int = 300  # L-BFGS iterations
+    seed: int = 0
+
+
+@dataclass
+class TrainedGPDM:
+    name: str
+    frame_numbers: np.ndarray
+    poses: np.ndarray  # (N, P)
+    mean: np.ndarray  # (P,)
+    scale: np.ndarray  # (P,)
+    latents: np.ndarray  # (N, q)
+    observation_kernel: RBFBiasParams  # log-parameters; the inverse width is fixed at 1 (log 0)
+    dynamics_kernel: np.ndarray  # log [rbf var, rbf inverse width, linear var, unused]
+    objective: np.ndarray = field(default_factory=lambda: np.zeros(0))  # after each iteration
