@@ -8,13 +8,16 @@ the set-up, the XLA compilation of the objective and its gradient (every
 fit minus that.  An earlier 1-iteration fit takes the one-time costs of the
 first call (imports, helper compilations), reported on their own.
 
-Evaluation: ``jax.jit(jax.vmap(f))`` over batches of random traces drawn with
-``model.sample`` (activities alternating), for ``f`` = ``model.logdensity``
-(against one fixed 3D observation), ``model.log_prior`` and
-``model.trace_log_likelihood`` (decode + kinematics + observation model).  Each
-timing is the best of ``--repeats`` runs after a warm-up (compilation
-excluded), inputs already on the device, default dtype (float32).  Batches
-larger than ``--chunk`` are also timed as ``jax.lax.map(logdensity, traces,
+Evaluation: ``jax.jit(jax.vmap(f))`` over batches of random positions drawn
+with ``model.sample`` (activities alternating), each with its activity, for
+``f`` = ``logdensity``, the log-density of the position's own activity
+(``model.component(a)``, what emcee and SMC evaluate; against one fixed 3D
+observation), ``logdensity (mixture)`` (``model.logdensity``: the prior
+marginalised over every activity), ``log_prior`` (given the activity) and
+``log_likelihood`` (decode + kinematics + observation model).  Each timing is
+the best of ``--repeats`` runs after a warm-up (compilation excluded), inputs
+already on the device, default dtype (float32).  Batches larger than
+``--chunk`` are also timed as ``jax.lax.map(logdensity, positions,
 batch_size=CHUNK)`` (the same vmap, a chunk at a time).  A breakdown of
 ``logdensity`` into its parts follows, at the largest batch.
 
@@ -68,35 +71,37 @@ def time_training(specs, iterations: int, data_dir=None):
     return trials, trained, *times
 
 
-def random_traces(model: HGPLVM, n: int, seed: int = 0):
+def random_positions(model: HGPLVM, n: int, seed: int = 0):
+    """``n`` prior draws (positions, a dict of node latents) and their activities (n,)."""
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
-    activity = jnp.arange(n) % len(model.activities)
-    return jax.jit(jax.vmap(model.sample))(keys, activity)
+    activity = jnp.arange(n) % model.num_components
+    return jax.jit(jax.vmap(model.sample))(keys, activity), activity
 
 
 def parts(model: HGPLVM, obs):
-    """The pieces of ``logdensity`` as functions of one trace (for the breakdown)."""
+    """The pieces of ``logdensity`` as functions of one position and its
+    activity, of one pose or of one marker set (for the breakdown)."""
     tree = model.tree
 
     def gauss(x, mean, var):
         return -0.5 * jnp.sum((x - mean) ** 2 / var + jnp.log(var))
 
-    def root_children(t, activity=None):
-        a = t["activity"] if activity is None else activity
+    def root_children(t, a):
         return sum(gauss(t[c], *model.conditional(c, t[tree.root], a)) for c in tree.children(tree.root))
 
-    def inner_children(t):
-        return sum(gauss(t[c], *model.conditional(c, t[p], t["activity"]))
+    def inner_children(t, a):
+        return sum(gauss(t[c], *model.conditional(c, t[p], a))
                    for p in tree.inner if p != tree.root for c in tree.children(p))
 
     return {
-        "root prior (kernel density)": (lambda t: model.log_root_prior(t[tree.root], t["activity"]), "trace"),
-        "root -> children (batched activity)": (root_children, "trace"),
-        "root -> children (activity fixed 0)": (lambda t: root_children(t, 0), "trace"),
-        "inner -> children": (inner_children, "trace"),
-        "decode (leaf means)": (model.decode, "trace"),
+        "root prior (kernel density)": (lambda t, a: model.log_root_prior(t[tree.root], a), "position"),
+        "root -> children (batched activity)": (root_children, "position"),
+        "root -> children (activity fixed 0)": (lambda t, a: root_children(t, 0), "position"),
+        "inner -> children": (inner_children, "position"),
+        "decode (leaf means)": (lambda t, a: model.decode(t), "position"),
         "kinematics (pose -> 15 markers)": (model.markers, "pose"),
-        "observation model (markers -> log lik)": (lambda m: model.log_likelihood(m, obs), "markers"),
+        "observation model (markers -> log lik)": (lambda m: model.observation_model.log_likelihood(m, obs),
+                                                   "markers"),
     }
 
 
@@ -127,20 +132,22 @@ def main(args):
               f"full fit {full:.1f} s {verdict} the target of {TARGET_TRAIN_S:.0f} s")
 
     obs = observe(model.training_markers()[0])
-    fns = {
-        "logdensity": lambda t: model.logdensity(t, obs),
-        "log_prior": model.log_prior,
-        "trace_log_likelihood": lambda t: model.trace_log_likelihood(t, obs),
+    fns = {  # functions of (position, activity)
+        "logdensity": lambda t, a: model.component(a).logdensity(t, obs),
+        "logdensity (mixture)": lambda t, a: model.logdensity(t, obs),
+        "log_prior": model.log_prior_given,
+        "log_likelihood": lambda t, a: model.log_likelihood(t, obs),
     }
     rows = []
     for n in args.sizes:
-        traces = random_traces(model, n)
+        batch = random_positions(model, n)
         for name, f in fns.items():
-            best = best_time(jax.jit(jax.vmap(f)), (traces,), args.repeats)
+            best = best_time(jax.jit(jax.vmap(f)), batch, args.repeats)
             rows.append((name, n, best, n / best))
         if args.chunk and n > args.chunk:  # the same vmap, applied chunk by chunk
-            chunked = jax.jit(lambda t: jax.lax.map(fns["logdensity"], t, batch_size=args.chunk))
-            best = best_time(chunked, (traces,), args.repeats)
+            chunked = jax.jit(lambda t, a: jax.lax.map(lambda ta: fns["logdensity"](*ta), (t, a),
+                                                       batch_size=args.chunk))
+            best = best_time(chunked, batch, args.repeats)
             rows.append((f"logdensity, chunks {args.chunk}", n, best, n / best))
     print(f"\n| {'function':25} | {'batch':>7} | {'best ms':>9} | {'evals/s':>11} |")
     print(f"|{'-' * 27}|{'-' * 9}|{'-' * 11}|{'-' * 13}|")
@@ -157,15 +164,15 @@ def main(args):
     if args.no_breakdown:
         return rows
     n = max(args.sizes)
-    traces = random_traces(model, n)
-    poses = jax.jit(jax.vmap(model.decode))(traces)
+    batch = random_positions(model, n)
+    poses = jax.jit(jax.vmap(model.decode))(batch[0])
     marks = jax.jit(jax.vmap(model.markers))(poses)
-    inputs = {"trace": traces, "pose": poses, "markers": marks}
+    inputs = {"position": batch, "pose": (poses,), "markers": (marks,)}
     print(f"\nlogdensity by part, batch {n:,} (each part jitted on its own)\n")
     print(f"| {'part':40} | {'best ms':>9} | {'evals/s':>11} |")
     print(f"|{'-' * 42}|{'-' * 11}|{'-' * 13}|")
     for name, (f, on) in parts(model, obs).items():
-        best = best_time(jax.jit(jax.vmap(f)), (inputs[on],), args.repeats)
+        best = best_time(jax.jit(jax.vmap(f)), inputs[on], args.repeats)
         print(f"| {name:40} | {best * 1e3:>9.2f} | {n / best:>11,.0f} |")
     return rows
 

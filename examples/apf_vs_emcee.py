@@ -4,9 +4,10 @@ Example: the APF and emcee on the same model and frame
 
 Trains (or loads) the H-GPLVM of §5.1, takes one frame of the test walk 35_01,
 and searches it twice with the same budget of log-density evaluations: the
-annealed particle filter with back-off, and emcee on the full latent trace.
-Prints the three errors of each (mm), the time, emcee's ESS and R-hat from
-ArviZ, and draws the ground truth beside each sampler's best particle::
+annealed particle filter with back-off, and emcee on the full latent position
+(one ensemble per activity, started at prior draws).  Prints the three errors
+of each (mm), the time, emcee's ESS and R-hat per activity from ArviZ, and
+draws the ground truth beside each sampler's best particle::
 
     python examples/apf_vs_emcee.py --frame 101 --out apf_vs_emcee.png
 """
@@ -39,15 +40,13 @@ def get_model(args) -> HGPLVM:
 
 
 def run_inference(model, observation, *, particles, layers, seed):
-    """Both samplers at the same budget: APF N·R; emcee walkers × (steps + 1) per activity."""
-    budget = particles * layers
-    dim = sum(model.latent_dim(n) for n in model.node_names)
-    walkers = 2 * dim + 4
-    steps = max(2, budget // (walkers * len(model.activities)) - 1)
+    """Both samplers at the same budget of particles × layers evaluations, as
+    each sampler spends it (``budget_options``): the APF N·R; emcee walkers ×
+    (steps + 1) per activity, its walkers starting at prior draws."""
     key = jax.random.PRNGKey(seed)
     out = {}
-    for name, options in (("apf", {"num_particles": particles, "num_layers": layers}),
-                          ("emcee", {"num_walkers": walkers, "num_steps": steps})):
+    for name in ("apf", "emcee"):
+        options = base.budget_options(name, model, particles=particles, layers=layers)
         s = base.make(name, model, **options)
         s.run(key, observation)  # compile (APF) / warm up
         start = time.perf_counter()
@@ -74,11 +73,14 @@ def main(args):
         best[name] = np.asarray(r.poses[int(np.argmin(err))])
     import arviz as az
 
-    idata = to_inference_data(results["emcee"][0], model=model)
-    ess = az.ess(idata, var_names=["root"]).root.values.ravel()
-    rhat = az.rhat(idata, var_names=["root"]).root.values.ravel()
-    print(f"emcee root latent: ESS {np.round(ess, 1)}, R-hat {np.round(rhat, 2)} "
-          "(a budget this small is far from converged)")
+    # One activity's ensemble at a time: walkers of different roots explore
+    # different spaces, and R-hat across them means nothing.
+    for a, activity in enumerate(model.activities):
+        idata = to_inference_data(results["emcee"][0], model=model, activity=a)
+        ess = az.ess(idata, var_names=["root"]).root.values.ravel()
+        rhat = az.rhat(idata, var_names=["root"]).root.values.ravel()
+        print(f"emcee root latent, {activity}: ESS {np.round(ess, 1)}, R-hat {np.round(rhat, 2)}")
+    print("(a budget this small is far from converged)")
     if args.out:
         from hgp_ppl.plots import plot_stick_figures
 

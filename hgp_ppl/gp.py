@@ -78,5 +78,28 @@ def predict(post: Posterior, x, *, include_noise: bool = True):
     return mu, jnp.maximum(var, JITTER) * post.scale**2
 
 
-def predict_batch(post: Posterior, xs, *, include_noise: bool = True):
-    return jax.vmap(lambda x: predict(post, x, include_noise=include_noise))(xs)
+#: Where padded training inputs sit: far from every latent point, so their kernel value is 0.
+PAD = 1e3
+
+
+def pad_posterior(post: Posterior, n: int) -> Posterior:
+    """``post`` with its training set padded to ``n`` points.
+
+    Padded inputs sit at :data:`PAD` (kernel value 0) with zero weight, so the
+    predictive is unchanged; padding lets posteriors of different sizes be
+    stacked (one per activity) and indexed by a traced activity."""
+    pad = n - post.X.shape[0]
+    if pad < 0:
+        raise ValueError(f"cannot pad a {post.X.shape[0]}-point posterior to {n} points")
+    return post._replace(
+        X=jnp.pad(post.X, ((0, pad), (0, 0)), constant_values=PAD),
+        alpha=jnp.pad(post.alpha, ((0, pad), (0, 0))),
+        L_inv=jnp.pad(post.L_inv, ((0, pad), (0, pad))),
+    )
+
+
+def stack_posteriors(posts) -> Posterior:
+    """Posteriors of equal output size, padded to the largest and stacked: a
+    leading axis on every field (index it with ``jax.tree.map(lambda v: v[a], ...)``)."""
+    n = max(p.X.shape[0] for p in posts)
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *[pad_posterior(p, n) for p in posts])

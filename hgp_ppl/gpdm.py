@@ -15,7 +15,7 @@ and the latents and kernel parameters optimised jointly (MAP, L-BFGS,
 float64), with the 1/θ priors of Wang et al. on the positive parameters (flat
 in the log-parameters optimised here).
 
-:class:`GPDMModel` speaks the sampler protocol (``samplers.base.ModelProtocol``)
+:class:`GPDMModel` speaks the sampler interfaces (``samplers.base.Target``, ``Hierarchy``)
 as a tree with one node: a particle holds an activity and a latent point of that
 activity's GPDM, its pose is the observation GP's mean there.  So the APF
 over the union of the GPDMs' latent spaces is the very same APF code, with
@@ -24,8 +24,6 @@ nothing to back off to.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -33,34 +31,16 @@ import numpy as np
 from .acclaim import Skeleton
 from .data import Trial
 from .errors import DataError
-from .gp import JITTER, LOG_2PI, posterior, predict
-from .kernels import RBFBiasParams, rbf, rbf_bias
+from .gp import JITTER, LOG_2PI, log_marginal_likelihood, posterior, predict, stack_posteriors
+from .kernels import RBFBiasParams, rbf
 from .kinematics import MARKER_NAMES, build_markers, markers
 from .observation import Markers3D
+from .optimise import minimise
 from .pose import pose_layout
+from .state import GPDMConfig, TrainedGPDM
 from .training import pca_embed
 
-_PAD = 1e3
 DYNAMICS_NOISE = 1e-2  # fixed white noise of the dynamics GP (latents have unit scale)
-
-
-@dataclass(frozen=True)
-class GPDMConfig:
-    iterations: int = 300
-    seed: int = 0
-
-
-@dataclass
-class TrainedGPDM:
-    name: str
-    frame_numbers: np.ndarray
-    poses: np.ndarray  # (N, P)
-    mean: np.ndarray  # (P,)
-    scale: np.ndarray  # (P,)
-    latents: np.ndarray  # (N, q)
-    observation_kernel: RBFBiasParams
-    dynamics_kernel: np.ndarray  # log [rbf var, rbf inverse width, linear var, unused]
-    objective: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def _dynamics_kernel(log_p, X1, X2):
@@ -74,13 +54,9 @@ def gpdm_negative_log_posterior(params, Y):
     # with it free, the latent scale is not identified and the dynamics term
     # shrinks the latents until they collapse.
     obs_p = obs_p._replace(log_inverse_width=jnp.zeros_like(obs_p.log_inverse_width))
-    n, d = Y.shape
+    n = Y.shape[0]
     q = X.shape[1]
-    # Observation GP.
-    K = rbf_bias(obs_p, X, X) + (jnp.exp(obs_p.log_noise) + JITTER) * jnp.eye(n)
-    L = jnp.linalg.cholesky(K)
-    a = jax.scipy.linalg.cho_solve((L, True), Y)
-    lp = -0.5 * jnp.sum(Y * a) - d * jnp.sum(jnp.log(jnp.diag(L))) - 0.5 * n * d * LOG_2PI
+    lp = log_marginal_likelihood(obs_p, X, Y)  # observation GP
     # Dynamics GP on x_t -> x_{t+1}, plus x_1 ~ N(0, I).
     Xin, Xout = X[:-1], X[1:]
     Kx = _dynamics_kernel(dyn_p, Xin, Xin) + (DYNAMICS_NOISE + JITTER) * jnp.eye(n - 1)
@@ -106,8 +82,6 @@ def _value_and_grad(flat, Y):
 
 def fit_gpdm(trial: Trial, config: GPDMConfig | None = None) -> TrainedGPDM:
     """Train one GPDM on the frames of ``trial``."""
-    import scipy.optimize
-
     config = config or GPDMConfig()
     poses = np.asarray(trial.poses, dtype=np.float64)
     if poses.shape[0] < 4:
@@ -119,61 +93,98 @@ def fit_gpdm(trial: Trial, config: GPDMConfig | None = None) -> TrainedGPDM:
     X0 = pca_embed(Y, 2) + 1e-4 * rng.standard_normal((Y.shape[0], 2))
     obs0 = RBFBiasParams(*np.log([1.0, 1.0, 0.1, 1e-2]))
     dyn0 = np.log([1.0, 1.0, 0.1, 1e-2])
+    flat0 = np.concatenate([X0.ravel(), np.asarray(obs0), dyn0])
     with jax.enable_x64(True):
         Yj = jnp.asarray(Y)
-        flat0 = np.concatenate([X0.ravel(), np.asarray(obs0), dyn0])
-        history = []
-
-        def fun(x):
-            v, g = _value_and_grad(jnp.asarray(x), Yj)
-            return float(v), np.asarray(g, dtype=np.float64)
-
-        def on_iteration(intermediate_result):
-            history.append(float(intermediate_result.fun))
-
-        res = scipy.optimize.minimize(fun, np.asarray(flat0), jac=True, method="L-BFGS-B",
-                                      callback=on_iteration,
-                                      options={"maxiter": config.iterations})
+        # Only maxiter is set: the GPDM trains with SciPy's default L-BFGS-B tolerances.
+        x, history, _ = minimise(lambda v: _value_and_grad(v, Yj), flat0, iterations=config.iterations,
+                                 name_for_errors=f"GPDM training on {trial.name}")
         X, obs_p, dyn_p = jax.tree.map(lambda v: np.asarray(v, np.float64),
-                                       _unflatten(jnp.asarray(res.x), Y.shape[0]))
+                                       _unflatten(jnp.asarray(x), Y.shape[0]))
         obs_p = obs_p._replace(log_inverse_width=np.zeros_like(obs_p.log_inverse_width))
-    if not np.all(np.isfinite(res.x)):
-        raise FloatingPointError(f"GPDM training on {trial.name} diverged")
     return TrainedGPDM(trial.name, np.asarray(trial.frame_numbers), poses, mean, sd, X,
-                       RBFBiasParams(*obs_p), dyn_p, np.asarray(history))
+                       RBFBiasParams(*obs_p), dyn_p, history)
 
 
+@jax.tree_util.register_pytree_node_class
 class GPDMModel:
-    """One GPDM per activity, as a one-node model for the samplers."""
+    """One GPDM per activity: a mixture target plus a one-node hierarchy.
 
+    A position is ``{"root": (2,)}`` (plus the observation model's free
+    parameters); component a (an activity) decodes it with a's observation
+    GP, and its prior is N(0, I), the GPDM's prior on a trajectory's first
+    point.  Only the components decode: the mixture's own ``decode`` and
+    ``log_likelihood`` need the activity and refuse.  A PyTree like
+    :class:`~hgp_ppl.model.HGPLVM` (the training record is host-side only).
+    """
+
+    _LEAVES = ("posterior", "root_latents_all", "root_activity_all", "kinematics", "observation_model")
+    _STATIC = ("kinematic_index", "num_kinematic_channels", "pose_dim")
+    nodes = ("root",)
+    node_names = nodes
     root = "root"
-    node_names = ("root",)
     leaves = ("root",)
     levels = (("root",),)
 
     def __init__(self, gpdms: list[TrainedGPDM], skeleton: Skeleton, *, observation_model=None):
-        self.gpdms = gpdms
-        self.skeleton = skeleton
-        self.layout = pose_layout(skeleton)
+        self._gpdms, self._skeleton = gpdms, skeleton
+        self._layout = layout = pose_layout(skeleton)
         self.kinematics = build_markers(skeleton)
         self.observation_model = observation_model or Markers3D()
-        n_max = max(len(g.latents) for g in gpdms)
         posts = []
         with jax.enable_x64(True):
             for g in gpdms:
                 Y = (g.poses - g.mean) / g.scale
-                p = posterior(RBFBiasParams(*map(jnp.asarray, g.observation_kernel)), jnp.asarray(g.latents),
-                              jnp.asarray(Y), g.mean, g.scale)
-                pad = n_max - len(g.latents)
-                p = p._replace(X=jnp.pad(p.X, ((0, pad), (0, 0)), constant_values=_PAD),
-                               alpha=jnp.pad(p.alpha, ((0, pad), (0, 0))),
-                               L_inv=jnp.pad(p.L_inv, ((0, pad), (0, pad))))
-                posts.append(jax.tree.map(lambda v: np.asarray(v), p))
-        self._post = jax.tree.map(lambda *xs: jnp.asarray(np.stack(xs)), *posts)
+                posts.append(posterior(RBFBiasParams(*map(jnp.asarray, g.observation_kernel)),
+                                       jnp.asarray(g.latents), jnp.asarray(Y), g.mean, g.scale))
+            stacked = jax.tree.map(np.asarray, stack_posteriors(posts))
+        self.posterior = jax.tree.map(jnp.asarray, stacked)
+        xs = [g.latents for g in gpdms]
+        self.root_latents_all = jnp.asarray(np.concatenate(xs))
+        self.root_activity_all = jnp.asarray(np.concatenate([np.full(len(x), a) for a, x in enumerate(xs)]),
+                                             jnp.int32)
+        self.kinematic_index = tuple(layout.kinematic_index)
+        self.num_kinematic_channels = int(layout.num_kinematic_channels)
+        self.pose_dim = int(layout.dim)
+
+    def tree_flatten(self):
+        return tuple(getattr(self, k) for k in self._LEAVES), tuple(getattr(self, k) for k in self._STATIC)
+
+    @classmethod
+    def tree_unflatten(cls, static, leaves):
+        self = object.__new__(cls)
+        for k, v in zip(cls._LEAVES, leaves):
+            setattr(self, k, v)
+        for k, v in zip(cls._STATIC, static):
+            setattr(self, k, v)
+        self._gpdms = self._skeleton = self._layout = None
+        return self
+
+    def _host(self, value, what):
+        if value is None:
+            raise AttributeError(f"this GPDMModel was rebuilt from its PyTree leaves (e.g. inside jit) and has "
+                                 f"no {what}: use the model you built or loaded")
+        return value
+
+    @property
+    def gpdms(self) -> list[TrainedGPDM]:
+        return self._host(self._gpdms, "training record")
+
+    @property
+    def skeleton(self) -> Skeleton:
+        return self._host(self._skeleton, "skeleton")
+
+    @property
+    def layout(self):
+        return self._host(self._layout, "pose layout")
 
     @property
     def activities(self) -> tuple[str, ...]:
         return tuple(g.name for g in self.gpdms)
+
+    @property
+    def num_components(self) -> int:
+        return int(self.posterior.X.shape[0])
 
     @property
     def marker_names(self):
@@ -183,12 +194,18 @@ class GPDMModel:
     def markers_of(self) -> dict:
         return {"root": tuple(range(len(MARKER_NAMES)))}
 
+    @property
+    def free_parameters(self) -> dict:
+        return dict(self.observation_model.free_parameters)
+
     def with_observation_model(self, observation_model) -> GPDMModel:
         import copy
 
         other = copy.copy(self)
         other.observation_model = observation_model
         return other
+
+    # ------------------------------------------------------------ hierarchy (one node)
 
     def parent(self, node):
         return None
@@ -197,42 +214,86 @@ class GPDMModel:
         return ()
 
     def latent_dim(self, node):
-        return 2
+        return int(self.root_latents_all.shape[1])
 
-    def root_training_latents(self):
-        xs = [g.latents for g in self.gpdms]
-        return (jnp.asarray(np.concatenate(xs)),
-                jnp.asarray(np.concatenate([np.full(len(x), a) for a, x in enumerate(xs)]), jnp.int32))
-
-    def training_trace(self, i: int) -> dict:
-        X, act = self.root_training_latents()
-        return {"root": X[i], "activity": act[i]}
-
-    def conditional(self, node, parent_latent, activity=0):
+    def conditional(self, node, parent_latent, component=0):
         raise ValueError("a GPDM has a single latent space: nothing below the root")
 
-    def descend(self, trace, frontier=None):
-        return dict(trace)
+    def walk(self, positions, components, visit, carry=None, *, batched: bool = False):
+        return dict(positions), carry
 
-    def decode(self, trace):
-        post = jax.tree.map(lambda v: v[trace["activity"]], self._post)
-        mu, _ = predict(post, trace["root"])
+    def searchable(self, observation) -> dict:
+        return {"root": jnp.asarray(True)}
+
+    def sample_roots(self, rng_key, num: int, sd):
+        """``num`` latent points picked uniformly from every activity's training
+        trajectory, plus N(0, sd² I), and their activities."""
+        k_pick, k_noise = jax.random.split(rng_key)
+        X = self.root_latents_all
+        i = jax.random.randint(k_pick, (num,), 0, X.shape[0])
+        return X[i] + sd * jax.random.normal(k_noise, (num, X.shape[1])), self.root_activity_all[i]
+
+    # ------------------------------------------------------------ target
+
+    def component(self, activity) -> GPDMActivity:
+        return GPDMActivity(self, jnp.asarray(activity, jnp.int32))
+
+    def sample_prior(self, rng_key) -> dict:
+        k_root, k_free = jax.random.split(rng_key)
+        return {"root": jax.random.normal(k_root, (self.latent_dim("root"),)),
+                **self.observation_model.sample_prior(k_free)}
+
+    def log_prior(self, position):
+        """N(0, I) on the latent point (every activity's), and the free parameters' prior."""
+        return -0.5 * jnp.sum(position["root"] ** 2) - LOG_2PI + self.observation_model.log_prior(position)
+
+    def decode(self, position):
+        raise TypeError("a GPDM position decodes only given its activity: use model.component(a).decode")
+
+    def log_likelihood(self, position, observation):
+        raise TypeError("a GPDM position decodes only given its activity: use model.component(a).log_likelihood")
+
+    def decode_given(self, position, activity):
+        post = jax.tree.map(lambda v: v[activity], self.posterior)
+        mu, _ = predict(post, position["root"])
         return mu
 
     def markers(self, pose):
-        return markers(self.kinematics, self.layout.to_channels(pose))
+        pose = jnp.asarray(pose)
+        channels = jnp.zeros(pose.shape[:-1] + (self.num_kinematic_channels,), pose.dtype)
+        channels = channels.at[..., np.asarray(self.kinematic_index)].set(pose)
+        return markers(self.kinematics, channels)
 
-    def log_prior(self, trace):
-        return -0.5 * jnp.sum(trace["root"] ** 2) - LOG_2PI
 
-    def particle_parameters(self, observation) -> dict:
-        return self.observation_model.particle_parameters(observation)
+@jax.tree_util.register_pytree_node_class
+class GPDMActivity:
+    """The GPDM baseline given one activity: a plain target."""
 
-    def log_likelihood(self, marker_positions, observation, trace=None):
-        return self.observation_model.log_likelihood(marker_positions, observation, trace)
+    def __init__(self, model: GPDMModel, activity):
+        self.model, self.activity = model, activity
 
-    def logdensity(self, trace, observation):
-        return self.log_prior(trace) + self.log_likelihood(self.markers(self.decode(trace)), observation, trace)
+    def tree_flatten(self):
+        return (self.model, self.activity), None
+
+    @classmethod
+    def tree_unflatten(cls, _, children):
+        return cls(*children)
+
+    def sample_prior(self, rng_key):
+        return self.model.sample_prior(rng_key)
+
+    def log_prior(self, position):
+        return self.model.log_prior(position)
+
+    def decode(self, position):
+        return self.model.decode_given(position, self.activity)
+
+    def log_likelihood(self, position, observation):
+        m = self.model
+        return m.observation_model.log_likelihood(m.markers(self.decode(position)), observation, position)
+
+    def logdensity(self, position, observation):
+        return self.log_prior(position) + self.log_likelihood(position, observation)
 
 
 # ---------------------------------------------------------------- files
@@ -259,6 +320,8 @@ def save_gpdms(path, gpdms: list[TrainedGPDM], skeleton: Skeleton) -> None:
 
 
 def load_gpdms(path) -> tuple[list[TrainedGPDM], Skeleton]:
+    """Read a file of :func:`save_gpdms`: (the GPDMs, their skeleton); a bad file
+    raises :class:`~hgp_ppl.errors.ParseError`."""
     import json
     import zipfile
 

@@ -1,84 +1,177 @@
 """The trained H-GPLVM as a generative program of conditional Gaussian nodes.
 
-This object is all a sampler sees.  A *trace* is a PyTree, a dict::
+A *position* is a dict of every node's latent point::
 
-    {"activity": int32 (),            # which root (training activity)
-     "root": (q,), "lower_body": (q,), ..., "right_arm": (q,)}   # latents
+    {"root": (q,), "lower_body": (q,), ..., "right_arm": (q,)}
 
-(plus ``"pelvis_offset"`` for 2D observation models).  Down the tree every
-node's latent is Gaussian given its parent's (the GP predictive of the parent
-node), and each leaf's pose channels are Gaussian given the leaf's latent;
-:meth:`HGPLVM.decode` takes the means at the leaves.  The root prior is a
-kernel density over the activity's training root latents with bandwidth
-``root_bandwidth`` (the APF's Σ = 0.25 I by default), which keeps the root
-near its learned cycle, as the fixed dynamics prior does in training.
+plus the observation model's free parameters (the 2D model's
+``"pelvis_offset"``).  Down the tree every node's latent is Gaussian given its
+parent's (the parent node's GP predictive), and each leaf's pose channels are
+Gaussian given the leaf's latent; :meth:`HGPLVM.decode` takes the means at the
+leaves.  The root prior of activity a is a kernel density over a's training
+root latents with bandwidth ``root_bandwidth`` (0.5, the APF's Σ = 0.25 I),
+which keeps the root near its learned cycle as the fixed dynamics prior does
+in training.
 
-Everything here is a pure JAX function of the trace: jit it, vmap it over
-particles and frames.
+:class:`HGPLVM` speaks both interfaces of :mod:`samplers.base`:
+
+- as a **target** it is the equal-weight mixture over activities
+  (``log_prior`` marginalises the activity); ``component(a)`` is the target
+  given activity a (an :class:`ActivityTarget`), which generic samplers use;
+- as a **hierarchy** it offers the tree, the conditionals, root draws, one
+  top-down :meth:`HGPLVM.walk` (from which :meth:`sample`, :meth:`log_prior`
+  and :meth:`descend` are derived too) and the nodes a search may descend
+  below for an observation (:meth:`searchable`).
+
+Both are registered PyTrees: arrays are leaves, the tree and sizes static, so
+a model is passed *into* jitted functions and one compilation serves every
+model of the same shapes.  The host-side record of training
+(:attr:`HGPLVM.trained`, the skeleton and pose layout) is not part of the
+PyTree: a model rebuilt from its leaves (inside ``jit``) has none.
 """
 
 from __future__ import annotations
 
-from functools import cached_property
+import copy
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .acclaim import Skeleton
-from .gp import Posterior, posterior, predict
+from .gp import Posterior, posterior, predict, stack_posteriors
 from .kernels import RBFBiasParams
 from .kinematics import MARKER_NAMES, build_markers, markers
 from .observation import Markers3D, Observation
 from .pose import markers_moved_by, pose_layout
-from .training import TrainedHGPLVM
+from .state import TrainedHGPLVM
 
 LOG_2PI = float(np.log(2 * np.pi))
-_PAD = 1e3  # padding latent far from every training point: its kernel value is 0
 
 
 def _gauss_logpdf(x, mean, var):
     return -0.5 * jnp.sum((x - mean) ** 2 / var + jnp.log(var) + LOG_2PI)
 
 
+def _params(k) -> RBFBiasParams:
+    return RBFBiasParams(*(jnp.asarray(v) for v in k))
+
+
+def node_posteriors(tr: TrainedHGPLVM) -> tuple[dict, Posterior]:
+    """Every non-root node's GP posterior, and the roots' posteriors stacked
+    (one per activity, padded to the longest), in float64."""
+    tree, out = tr.tree, {}
+    for name in tree.names:
+        if name == tree.root:
+            continue
+        X = jnp.asarray(tr.latents[name])
+        if tree.is_leaf(name):
+            Y = (tr.poses[:, tr.leaf_channels[name]] - tr.leaf_mean[name]) / tr.leaf_scale[name]
+            out[name] = posterior(_params(tr.kernels[name]), X, jnp.asarray(Y), tr.leaf_mean[name],
+                                  tr.leaf_scale[name])
+        else:
+            Y = np.concatenate([tr.latents[c] for c in tree.children(name)], axis=1)
+            mu = Y.mean(0)
+            out[name] = posterior(_params(tr.kernels[name]), X, jnp.asarray(Y - mu), mu, 1.0)
+    Yroot = np.concatenate([tr.latents[c] for c in tree.children(tree.root)], axis=1)
+    roots = []
+    for a, act in enumerate(tr.activities):
+        lo, hi = act.rows
+        Y, X = Yroot[lo:hi], tr.root_latents[a]
+        mu = Y.mean(0)
+        roots.append(posterior(_params(tr.root_kernels[a]), jnp.asarray(X), jnp.asarray(Y - mu), mu, 1.0))
+    return out, stack_posteriors(roots)
+
+
+@jax.tree_util.register_pytree_node_class
 class HGPLVM:
     """A trained H-GPLVM bound to a skeleton and an observation model."""
 
+    _LEAVES = ("posteriors", "root_posterior", "root_mask", "root_count", "root_latents_all",
+               "root_activity_all", "kinematics", "observation_model", "root_bandwidth")
+    _STATIC = ("tree", "leaf_channels", "slices", "node_markers", "kinematic_index", "num_kinematic_channels",
+               "pose_dim")
+
     def __init__(self, trained: TrainedHGPLVM, skeleton: Skeleton, *, observation_model=None,
                  root_bandwidth: float = 0.5):
-        self.trained = trained
-        self.tree = trained.tree
-        self.skeleton = skeleton
-        self.layout = pose_layout(skeleton)
+        tree = trained.tree
+        self._trained, self._skeleton = trained, skeleton
+        self._layout = layout = pose_layout(skeleton)
+        with jax.enable_x64(True):
+            posts, root_post = node_posteriors(trained)
+        # Posteriors were computed in float64; store them in the default dtype.
+        cast = lambda t: jax.tree.map(lambda v: jnp.asarray(np.asarray(v)), t)
+        self.posteriors = {n: cast(p) for n, p in posts.items()}
+        self.root_posterior = cast(root_post)
+        n_max = max(len(x) for x in trained.root_latents)
+        self.root_mask = jnp.asarray(np.stack([np.arange(n_max) < len(x) for x in trained.root_latents]),
+                                     dtype=self.root_posterior.X.dtype)
+        self.root_count = jnp.asarray([len(x) for x in trained.root_latents], self.root_posterior.X.dtype)
+        xs = trained.root_latents
+        self.root_latents_all = jnp.asarray(np.concatenate(xs))
+        self.root_activity_all = jnp.asarray(np.concatenate([np.full(len(x), a) for a, x in enumerate(xs)]),
+                                             jnp.int32)
         self.kinematics = build_markers(skeleton)
         self.observation_model = observation_model or Markers3D()
         self.root_bandwidth = float(root_bandwidth)
-        tree = self.tree
-        with jax.enable_x64(True):
-            posts = self._posteriors(trained)
-        # Posteriors were computed in float64; store them in the default dtype.
-        cast = lambda t: jax.tree.map(lambda v: jnp.asarray(np.asarray(v)), t)
-        self._posts = {n: cast(p) for n, p in posts.items() if n != tree.root}
-        self._root_post = cast(posts[tree.root])
-        self._slices = {}
+        # Static structure.
+        self.tree = tree
+        self.leaf_channels = tuple((leaf, tuple(int(i) for i in trained.leaf_channels[leaf]))
+                                   for leaf in tree.leaves)
+        slices = []
         for parent in tree.inner:
             start = 0
             for c in tree.children(parent):
                 q = tree.node(c).latent_dim
-                self._slices[c] = (start, start + q)
+                slices.append((c, (start, start + q)))
                 start += q
-        n_max = max(len(x) for x in trained.root_latents)
-        q = tree.node(tree.root).latent_dim
-        self._root_X = self._root_post.X  # (activities, n_max, q), padded far away
-        self._root_mask = jnp.asarray(np.stack([np.arange(n_max) < len(x) for x in trained.root_latents]),
-                                      dtype=self._root_X.dtype)
-        self._root_count = jnp.asarray([len(x) for x in trained.root_latents], self._root_X.dtype)
-        self._q_root = q
+        self.slices = tuple(slices)
+        by_leaf = markers_moved_by(tree.leaf_bones(), skeleton)
+        node_markers = []
+        for node in tree.names:
+            names = set().union(*(by_leaf[leaf] for leaf in tree.leaves_below(node)))
+            node_markers.append((node, tuple(i for i, m in enumerate(MARKER_NAMES) if m in names)))
+        self.node_markers = tuple(node_markers)
+        self.kinematic_index = tuple(layout.kinematic_index)
+        self.num_kinematic_channels = int(layout.num_kinematic_channels)
+        self.pose_dim = int(layout.dim)
+
+    # ------------------------------------------------------------ PyTree
+
+    def tree_flatten(self):
+        return tuple(getattr(self, k) for k in self._LEAVES), tuple(getattr(self, k) for k in self._STATIC)
+
+    @classmethod
+    def tree_unflatten(cls, static, leaves):
+        self = object.__new__(cls)
+        for k, v in zip(cls._LEAVES, leaves):
+            setattr(self, k, v)
+        for k, v in zip(cls._STATIC, static):
+            setattr(self, k, v)
+        self._trained = self._skeleton = self._layout = None
+        return self
+
+    def _host(self, value, what):
+        if value is None:
+            raise AttributeError(f"this HGPLVM was rebuilt from its PyTree leaves (e.g. inside jit) and has no "
+                                 f"{what}: use the model you built or loaded")
+        return value
+
+    @property
+    def trained(self) -> TrainedHGPLVM:
+        """The training record (latents, kernels, poses, activities): host side only."""
+        return self._host(self._trained, "training record")
+
+    @property
+    def skeleton(self) -> Skeleton:
+        return self._host(self._skeleton, "skeleton")
+
+    @property
+    def layout(self):
+        return self._host(self._layout, "pose layout")
 
     def with_observation_model(self, observation_model) -> HGPLVM:
         """The same trained model with another observation model (shares arrays)."""
-        import copy
-
         other = copy.copy(self)
         other.observation_model = observation_model
         return other
@@ -97,46 +190,13 @@ class HGPLVM:
         trained, skeleton, _ = load_model(path)
         return cls(trained, skeleton, **kwargs)
 
-    # ------------------------------------------------------------ building
-
-    def _posteriors(self, tr: TrainedHGPLVM) -> dict:
-        tree, out = self.tree, {}
-        for name in tree.names:
-            if name == tree.root:
-                continue
-            X = jnp.asarray(tr.latents[name])
-            if tree.is_leaf(name):
-                Y = (tr.poses[:, tr.leaf_channels[name]] - tr.leaf_mean[name]) / tr.leaf_scale[name]
-                out[name] = posterior(_params(tr.kernels[name]), X, jnp.asarray(Y),
-                                      tr.leaf_mean[name], tr.leaf_scale[name])
-            else:
-                Y = np.concatenate([tr.latents[c] for c in tree.children(name)], axis=1)
-                mu = Y.mean(0)
-                out[name] = posterior(_params(tr.kernels[name]), X, jnp.asarray(Y - mu), mu, 1.0)
-        Yroot = np.concatenate([tr.latents[c] for c in tree.children(tree.root)], axis=1)
-        n_max = max(len(x) for x in tr.root_latents)
-        roots = []
-        for a, act in enumerate(tr.activities):
-            lo, hi = act.rows
-            Y, X = Yroot[lo:hi], tr.root_latents[a]
-            mu = Y.mean(0)
-            p = posterior(_params(tr.root_kernels[a]), jnp.asarray(X), jnp.asarray(Y - mu), mu, 1.0)
-            pad = n_max - len(X)
-            # Padded training points sit far away (kernel 0) with zero weight.
-            p = p._replace(
-                X=jnp.pad(p.X, ((0, pad), (0, 0)), constant_values=_PAD),
-                alpha=jnp.pad(p.alpha, ((0, pad), (0, 0))),
-                L_inv=jnp.pad(p.L_inv, ((0, pad), (0, pad))),
-            )
-            roots.append(p)
-        out[tree.root] = jax.tree.map(lambda *xs: jnp.stack(xs), *roots)
-        return out
-
-    # ------------------------------------------------------------ structure
+    # ------------------------------------------------------------ structure (Hierarchy)
 
     @property
-    def node_names(self) -> tuple[str, ...]:
+    def nodes(self) -> tuple[str, ...]:
         return self.tree.names
+
+    node_names = nodes
 
     @property
     def root(self) -> str:
@@ -161,117 +221,206 @@ class HGPLVM:
         return self.tree.node(node).latent_dim
 
     @property
+    def num_components(self) -> int:
+        """How many activities (roots) the model has."""
+        return int(self.root_count.shape[0])
+
+    @property
     def activities(self) -> tuple[str, ...]:
         return tuple(a.name for a in self.trained.activities)
+
+    @property
+    def free_parameters(self) -> dict:
+        """The observation model's free parameters: name -> prior and dispersion sd."""
+        return dict(self.observation_model.free_parameters)
 
     @property
     def marker_names(self) -> tuple[str, ...]:
         return MARKER_NAMES
 
-    @cached_property
+    @property
     def markers_of(self) -> dict[str, tuple[int, ...]]:
         """For each node, the indices of the markers its subtree moves."""
-        by_leaf = markers_moved_by(self.tree.leaf_bones(), self.skeleton)
-        out = {}
-        for node in self.tree.names:
-            names = set().union(*(by_leaf[leaf] for leaf in self.tree.leaves_below(node)))
-            out[node] = tuple(i for i, m in enumerate(MARKER_NAMES) if m in names)
-        return out
+        return dict(self.node_markers)
 
-    def root_training_latents(self):
-        """All activities' training root latents (M, q) and their activity ids (M,)."""
-        xs = self.trained.root_latents
-        return (jnp.asarray(np.concatenate(xs)),
-                jnp.asarray(np.concatenate([np.full(len(x), a) for a, x in enumerate(xs)]), jnp.int32))
+    def searchable(self, observation) -> dict:
+        """Per node, may a search descend below it for ``observation``?  Not
+        if one of its children moves only unobserved markers (§4.2)."""
+        sets = self.markers_of
+        out = {}
+        for n in self.tree.names:
+            ok = jnp.asarray(True)
+            for c in self.tree.children(n):
+                if sets[c]:
+                    ok = ok & (jnp.sum(observation.mask[np.asarray(sets[c])]) > 0)
+            out[n] = ok
+        return out
 
     # ------------------------------------------------------------ conditionals
 
-    def conditional(self, node: str, parent_latent, activity=0):
-        """Gaussian over ``node``'s latent given its parent's: (mean (q,), var (q,))."""
+    def conditional(self, node: str, parent_latent, component=0):
+        """Gaussian over ``node``'s latent given its parent's: (mean (q,), var (q,)).
+        ``component`` is the activity, which matters only below the root."""
         parent = self.tree.parent(node)
         if parent is None:
-            raise ValueError("the root has no parent: use log_root_prior or root_training_latents")
-        lo, hi = self._slices[node]
+            raise ValueError("the root has no parent: use log_root_prior or sample_roots")
+        lo, hi = dict(self.slices)[node]
         x = jnp.asarray(parent_latent)
         if parent != self.tree.root:
-            mu, var = predict(self._posts[parent], x)
+            mu, var = predict(self.posteriors[parent], x)
             return mu[lo:hi], var[lo:hi]
         # Predict under every root and pick the activity's answer: with the
         # activity batched (one per particle), gathering a few outputs is far
         # cheaper than gathering each particle's copy of a root posterior.
-        preds = [predict(self._root_posterior(a), x) for a in range(len(self.trained.activities))]
-        mu = jnp.stack([p[0] for p in preds])[activity]
-        var = jnp.stack([p[1] for p in preds])[activity]
+        preds = [predict(self._root_posterior(a), x) for a in range(self.num_components)]
+        mu = jnp.stack([p[0] for p in preds])[component]
+        var = jnp.stack([p[1] for p in preds])[component]
         return mu[lo:hi], var[lo:hi]
 
     def pose_conditional(self, leaf: str, latent):
         """Gaussian over ``leaf``'s pose channels (degrees) given its latent."""
-        return predict(self._posts[leaf], jnp.asarray(latent))
+        return predict(self.posteriors[leaf], jnp.asarray(latent))
 
     def _root_posterior(self, activity) -> Posterior:
-        return jax.tree.map(lambda v: v[activity], self._root_post)
+        return jax.tree.map(lambda v: v[activity], self.root_posterior)
 
     def log_root_prior(self, latent, activity):
         """Kernel density over the activity's training root latents."""
-        X, mask, n = self._root_X[activity], self._root_mask[activity], self._root_count[activity]
+        X, mask, n = self.root_posterior.X[activity], self.root_mask[activity], self.root_count[activity]
         h2 = self.root_bandwidth**2
-        lp = -0.5 * jnp.sum((latent - X) ** 2, -1) / h2 - 0.5 * self._q_root * (LOG_2PI + jnp.log(h2))
+        q = X.shape[-1]
+        lp = -0.5 * jnp.sum((latent - X) ** 2, -1) / h2 - 0.5 * q * (LOG_2PI + jnp.log(h2))
         return jax.scipy.special.logsumexp(jnp.where(mask > 0, lp, -jnp.inf)) - jnp.log(n)
 
-    # ------------------------------------------------------------ traces
+    def sample_roots(self, rng_key, num: int, sd):
+        """``num`` root latents picked uniformly from every activity's training
+        root latents, plus N(0, sd² I), and their activities (num,)."""
+        k_pick, k_noise = jax.random.split(rng_key)
+        X = self.root_latents_all
+        i = jax.random.randint(k_pick, (num,), 0, X.shape[0])
+        return X[i] + sd * jax.random.normal(k_noise, (num, X.shape[1])), self.root_activity_all[i]
 
-    def empty_trace(self, activity=0) -> dict:
-        t = {n: jnp.zeros(self.latent_dim(n)) for n in self.tree.names}
-        t["activity"] = jnp.asarray(activity, jnp.int32)
-        return t
+    def _sample_root(self, rng_key, activity):
+        """One draw from the activity's root prior (the kernel density)."""
+        k1, k2 = jax.random.split(rng_key)
+        X, n = self.root_posterior.X[activity], self.root_count[activity]
+        i = jax.random.randint(k1, (), 0, n.astype(jnp.int32))
+        return X[i] + self.root_bandwidth * jax.random.normal(k2, X.shape[-1:])
 
-    def training_trace(self, i: int) -> dict:
-        """The learned latents of training frame ``i`` (row of the stacked data)."""
-        tr = self.trained
-        a = next(k for k, act in enumerate(tr.activities) if act.rows[0] <= i < act.rows[1])
-        t = {n: jnp.asarray(tr.latents[n][i]) for n in self.tree.names if n != self.tree.root}
-        t[self.tree.root] = jnp.asarray(tr.root_latents[a][i - tr.activities[a].rows[0]])
-        t["activity"] = jnp.asarray(a, jnp.int32)
-        return t
+    # ------------------------------------------------------------ the walk
 
-    def descend(self, trace: dict, frontier=None) -> dict:
+    def walk(self, positions, components, visit, carry=None, *, batched: bool = False):
+        """The one top-down traversal of the tree (see :mod:`samplers.base`).
+
+        For every node below the root, parents first: ``mean, var =
+        conditional(node, positions[parent], components)`` (vmapped over a
+        leading particle axis when ``batched``), then ``positions[node], carry
+        = visit(node, mean, var, positions, carry)``.  Returns ``(positions,
+        carry)``.  Sampling, the log-prior and descending are this walk with
+        another ``visit``; so are the APF's back-off and (through
+        :meth:`sample`, which ``sample_prior`` calls) SMC's and emcee's initial draws.
+        """
+        cond = jax.vmap(self.conditional, in_axes=(None, 0, 0)) if batched else self.conditional
+        out = dict(positions)
+        for node in self.tree.names[1:]:
+            mean, var = cond(node, out[self.tree.parent(node)], components)
+            out[node], carry = visit(node, mean, var, out, carry)
+        return out, carry
+
+    def sample(self, rng_key, activity=0, *, from_node: str | None = None, position: dict | None = None) -> dict:
+        """Ancestral sample given ``activity``.  From the root (default): the
+        root latent from its prior, then every node from its conditional, then
+        the observation model's free parameters from theirs.  With
+        ``from_node`` and a ``position``, only the nodes below ``from_node``
+        are redrawn."""
+        tree = self.tree
+        out = dict(position) if position is not None else self.empty_position()
+        if from_node is None:
+            rng_key, k_root, k_free = jax.random.split(rng_key, 3)
+            out[tree.root] = self._sample_root(k_root, activity)
+            out.update(self.observation_model.sample_prior(k_free))
+        redraw = set(tree.subtree(from_node or tree.root)) - {from_node or tree.root}
+
+        def visit(node, mean, var, pos, key):
+            if node not in redraw:
+                return pos[node], key
+            key, sub = jax.random.split(key)
+            return mean + jnp.sqrt(var) * jax.random.normal(sub, mean.shape), key
+
+        return self.walk(out, activity, visit, rng_key)[0]
+
+    def empty_position(self) -> dict:
+        return {n: jnp.zeros(self.latent_dim(n)) for n in self.tree.names}
+
+    def descend(self, position: dict, activity=0, frontier=None) -> dict:
         """Replace every node strictly below ``frontier`` (default: the root) by
         the conditional mean given its parent, top-down."""
         frontier = {self.tree.root} if frontier is None else set(frontier)
         below = set()
         for f in frontier:
             below |= set(self.tree.subtree(f)) - {f}
-        out = dict(trace)
-        for node in self.tree.names:
-            if node in below and node not in frontier:
-                out[node] = self.conditional(node, out[self.tree.parent(node)], trace["activity"])[0]
-        return out
+        below -= frontier
+        return self.walk(position, activity,
+                         lambda node, mean, var, pos, c: (mean if node in below else pos[node], c))[0]
 
-    def sample(self, key, activity=0, *, from_node: str | None = None, trace: dict | None = None) -> dict:
-        """Ancestral sample.  From the root (default): the root latent from its
-        prior, then every node from its conditional.  With ``from_node`` and a
-        ``trace``, only the nodes below ``from_node`` are redrawn."""
-        tree = self.tree
-        out = dict(trace) if trace is not None else self.empty_trace(activity)
-        start = from_node or tree.root
-        if from_node is None:
-            key, k1, k2 = jax.random.split(key, 3)
-            X, n = self._root_X[out["activity"]], self._root_count[out["activity"]]
-            i = jax.random.randint(k1, (), 0, n.astype(jnp.int32))
-            out[tree.root] = X[i] + self.root_bandwidth * jax.random.normal(k2, (self._q_root,))
-        for node in tree.subtree(start)[1:]:
-            key, sub = jax.random.split(key)
-            mu, var = self.conditional(node, out[tree.parent(node)], out["activity"])
-            out[node] = mu + jnp.sqrt(var) * jax.random.normal(sub, mu.shape)
-        return out
+    def log_prior_given(self, position: dict, activity):
+        """log p(root | activity) + Σ_nodes log N(node | conditional given parent)
+        + the free parameters' log prior."""
+        total = self.log_root_prior(position[self.tree.root], activity)
+        _, total = self.walk(position, activity,
+                             lambda node, mean, var, pos, acc: (pos[node], acc + _gauss_logpdf(pos[node], mean, var)),
+                             total)
+        return total + self.observation_model.log_prior(position)
 
-    def decode(self, trace: dict):
+    # ------------------------------------------------------------ the target (mixture over activities)
+
+    def component(self, activity) -> ActivityTarget:
+        """The target given ``activity`` (a Python or traced integer)."""
+        return ActivityTarget(self, jnp.asarray(activity, jnp.int32))
+
+    def sample_prior(self, rng_key) -> dict:
+        """A draw from the mixture: an activity uniformly, then :meth:`sample`."""
+        k_act, k = jax.random.split(rng_key)
+        return self.sample(k, jax.random.randint(k_act, (), 0, self.num_components))
+
+    def log_prior(self, position: dict):
+        """The mixture's log prior: log (1/A) Σ_a p(position | a)."""
+        per = jax.vmap(lambda a: self.log_prior_given(position, a))(jnp.arange(self.num_components))
+        return jax.scipy.special.logsumexp(per) - jnp.log(self.num_components)
+
+    def decode(self, position: dict):
         """Latents -> 50-D pose (degrees): each leaf's conditional mean."""
-        pose = jnp.zeros(self.layout.dim)
-        for leaf in self.tree.leaves:
-            mu, _ = self.pose_conditional(leaf, trace[leaf])
-            pose = pose.at[np.asarray(self.trained.leaf_channels[leaf])].set(mu)
+        pose = jnp.zeros(self.pose_dim)
+        for leaf, channels in self.leaf_channels:
+            mu, _ = self.pose_conditional(leaf, position[leaf])
+            pose = pose.at[np.asarray(channels)].set(mu)
         return pose
+
+    def markers(self, pose):
+        """The shared kinematics: pose (50,) -> 15 markers (15, 3) in mm, zero root."""
+        pose = jnp.asarray(pose)
+        channels = jnp.zeros(pose.shape[:-1] + (self.num_kinematic_channels,), pose.dtype)
+        channels = channels.at[..., np.asarray(self.kinematic_index)].set(pose)
+        return markers(self.kinematics, channels)
+
+    def log_likelihood(self, position: dict, observation: Observation):
+        """log p(observation | position): decode, kinematics, observation model."""
+        return self.observation_model.log_likelihood(self.markers(self.decode(position)), observation, position)
+
+    def logdensity(self, position: dict, observation: Observation):
+        """log_prior + log_likelihood (the mixture's)."""
+        return self.log_prior(position) + self.log_likelihood(position, observation)
+
+    # ------------------------------------------------------------ training data
+
+    def training_position(self, i: int) -> tuple[dict, int]:
+        """The learned latents of training frame ``i`` (row of the stacked
+        data) as a position, and its activity."""
+        tr = self.trained
+        a = next(k for k, act in enumerate(tr.activities) if act.rows[0] <= i < act.rows[1])
+        t = {n: jnp.asarray(tr.latents[n][i]) for n in self.tree.names if n != self.tree.root}
+        t[self.tree.root] = jnp.asarray(tr.root_latents[a][i - tr.activities[a].rows[0]])
+        return t, a
 
     def training_markers(self):
         """Markers (N, 15, 3) of the training poses, the reference for reconstruction."""
@@ -282,40 +431,36 @@ class HGPLVM:
         from .metrics import marker_error_mm
 
         n = self.trained.poses.shape[0]
-        traces = jax.tree.map(lambda *xs: jnp.stack(xs), *[self.training_trace(i) for i in range(n)])
-        rec = jax.jit(jax.vmap(lambda t: self.markers(self.decode(t))))(traces)
+        positions = jax.tree.map(lambda *xs: jnp.stack(xs), *[self.training_position(i)[0] for i in range(n)])
+        rec = jax.jit(jax.vmap(lambda m, t: m.markers(m.decode(t)), in_axes=(None, 0)))(self, positions)
         return marker_error_mm(rec, self.training_markers())
 
-    def markers(self, pose):
-        """The shared kinematics: pose (50,) -> 15 markers (15, 3) in mm, zero root."""
-        return markers(self.kinematics, self.layout.to_channels(pose))
 
-    # ------------------------------------------------------------ densities
+@jax.tree_util.register_pytree_node_class
+class ActivityTarget:
+    """The H-GPLVM given one activity: a plain target (see :mod:`samplers.base`)."""
 
-    def log_prior(self, trace: dict):
-        """log p(root) + Σ_nodes log N(node latent | conditional given parent)."""
-        a = trace["activity"]
-        total = self.log_root_prior(trace[self.tree.root], a)
-        for node in self.tree.names[1:]:
-            mu, var = self.conditional(node, trace[self.tree.parent(node)], a)
-            total = total + _gauss_logpdf(trace[node], mu, var)
-        return total
+    def __init__(self, model: HGPLVM, activity):
+        self.model, self.activity = model, activity
 
-    def particle_parameters(self, observation) -> dict:
-        """Extra per-particle parameters the observation model asks for."""
-        return self.observation_model.particle_parameters(observation)
+    def tree_flatten(self):
+        return (self.model, self.activity), None
 
-    def log_likelihood(self, marker_positions, observation: Observation, trace=None):
-        return self.observation_model.log_likelihood(marker_positions, observation, trace)
+    @classmethod
+    def tree_unflatten(cls, _, children):
+        return cls(*children)
 
-    def trace_log_likelihood(self, trace: dict, observation: Observation):
-        """log p(observation | trace): decode, kinematics, observation model."""
-        return self.log_likelihood(self.markers(self.decode(trace)), observation, trace)
+    def sample_prior(self, rng_key) -> dict:
+        return self.model.sample(rng_key, self.activity)
 
-    def logdensity(self, trace: dict, observation: Observation):
-        """The one log-density every sampler uses: log_prior + log_likelihood."""
-        return self.log_prior(trace) + self.trace_log_likelihood(trace, observation)
+    def log_prior(self, position: dict):
+        return self.model.log_prior_given(position, self.activity)
 
+    def log_likelihood(self, position: dict, observation):
+        return self.model.log_likelihood(position, observation)
 
-def _params(k) -> RBFBiasParams:
-    return RBFBiasParams(*(jnp.asarray(v) for v in k))
+    def decode(self, position: dict):
+        return self.model.decode(position)
+
+    def logdensity(self, position: dict, observation):
+        return self.log_prior(position) + self.log_likelihood(position, observation)

@@ -1,4 +1,4 @@
-"""Observation models: ``log_likelihood(markers_mm, observation, trace)``.
+"""Observation models: ``log_likelihood(markers_mm, observation, position)``.
 
 An :class:`Observation` holds the observed marker positions (15, 3) in mm for
 3D, or (15, 2) image positions for 2D, and a mask (15,) with 1 for observed
@@ -10,24 +10,33 @@ markers and 0 for missing ones.  Each model is a small frozen dataclass whose
   weighting function, from the sum of squared 3D distances);
 - :class:`Orthographic2D`: the same on an orthographic projection; the image
   plane is the CMU frame's (z, y), in mm times ``scale``, and the hypothesis'
-  pelvis may be shifted horizontally by ``trace["pelvis_offset"]`` (mm);
+  pelvis is placed horizontally at the observation's anchor plus
+  ``position["pelvis_offset"]`` (mm);
   with ``truncate_mm`` a marker's contribution stops growing beyond that
   distance (§5.3: 300 mm).
 
-An observation model may ask the sampler for extra per-particle parameters:
-``particle_parameters(observation)`` returns ``{name: (initial value,
-dispersion sd)}``; the APF initialises each particle's value with that sd and
-disperses it at every layer with the same rescaling as the latent noise.
-For :class:`Orthographic2D` this is the pelvis' horizontal image position
-(§5.2), initialised from the observed pelvis.
+An observation model may have *free parameters* of its own, which join the
+model's position: ``free_parameters`` is ``{name: sd}``, each a scalar with
+prior N(0, sd²) (``log_prior``, ``sample_prior``), and the APF disperses
+each with its sd rescaled like the latent noise.  For :class:`Orthographic2D`
+this is the pelvis' horizontal image offset (§5.2) *relative to an anchor read
+off the observation* (the observed pelvis, or the mean of the observed
+markers), so the prior does not depend on the data.
+
+Observation models are PyTrees (their numbers are leaves, their switches
+static), so a model that holds one can be passed into jitted functions.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
+import jax
 import jax.numpy as jnp
+import numpy as np
+
+LOG_2PI = float(np.log(2 * np.pi))
 
 
 class Observation(NamedTuple):
@@ -45,21 +54,28 @@ def _squared(d2, truncate_mm):
     return d2 if truncate_mm is None else jnp.minimum(d2, truncate_mm**2)
 
 
+class _NoFreeParameters:
+    free_parameters: ClassVar[dict] = {}
+
+    def log_prior(self, position):
+        return 0.0
+
+    def sample_prior(self, rng_key) -> dict:
+        return {}
+
+
 @dataclass(frozen=True)
-class Markers3D:
+class Markers3D(_NoFreeParameters):
     sigma_mm: float = 50.0
     truncate_mm: float | None = None
     dims: int = 3
 
-    def log_likelihood(self, markers_mm, observation: Observation, trace=None):
+    def log_likelihood(self, markers_mm, observation: Observation, position=None):
         d2 = jnp.sum((markers_mm - observation.points) ** 2, axis=-1)
         return -0.5 * jnp.sum(observation.mask * _squared(d2, self.truncate_mm)) / self.sigma_mm**2
 
-    def render(self, markers_mm, trace=None):
+    def render(self, markers_mm, position=None, observation=None):
         return markers_mm
-
-    def particle_parameters(self, observation) -> dict:
-        return {}
 
 
 @dataclass(frozen=True)
@@ -68,22 +84,45 @@ class Orthographic2D:
     scale: float = 1.0
     truncate_mm: float | None = None
     dims: int = 2
-    offset_dispersion_mm: float = 50.0  # sd of the pelvis-offset particle parameter at layer 1
+    offset_dispersion_mm: float = 50.0  # prior sd of the pelvis offset, and its dispersion at layer 1
 
-    def particle_parameters(self, observation) -> dict:
-        """The pelvis' horizontal offset (mm), from the observed pelvis (marker
-        0) or, if it is missing, the mean of the observed markers."""
-        u, m = observation.points[:, 0], observation.mask
-        mean_u = jnp.sum(u * m) / jnp.maximum(jnp.sum(m), 1.0)
-        start = jnp.where(m[0] > 0, u[0], mean_u) / self.scale
-        return {"pelvis_offset": (start, self.offset_dispersion_mm)}
+    @property
+    def free_parameters(self) -> dict:
+        return {"pelvis_offset": self.offset_dispersion_mm}
 
-    def render(self, markers_mm, trace=None):
-        """Image positions (M, 2) = scale · (z + pelvis offset, y)."""
-        offset = 0.0 if trace is None or "pelvis_offset" not in trace else trace["pelvis_offset"]
-        u = markers_mm[..., 2] + offset
+    def log_prior(self, position):
+        """N(0, sd²) on the pelvis offset (relative to the anchor)."""
+        sd = self.offset_dispersion_mm
+        return -0.5 * ((position["pelvis_offset"] / sd) ** 2 + LOG_2PI) - np.log(sd)
+
+    def sample_prior(self, rng_key) -> dict:
+        return {"pelvis_offset": self.offset_dispersion_mm * jax.random.normal(rng_key, ())}
+
+    def anchor(self, observation):
+        """The pelvis' horizontal position (mm) read off the observation: the
+        observed pelvis (marker 0) or, if it is missing, the mean of the
+        observed markers."""
+        u, m = observation.points[..., 0], observation.mask
+        mean_u = jnp.sum(u * m, -1) / jnp.maximum(jnp.sum(m, -1), 1.0)
+        return jnp.where(m[..., 0] > 0, u[..., 0], mean_u) / self.scale
+
+    def offset(self, position, observation):
+        """The hypothesis' horizontal pelvis position (mm): anchor + offset."""
+        return self.anchor(observation) + position["pelvis_offset"]
+
+    def render(self, markers_mm, position=None, observation=None):
+        """Image positions (M, 2) = scale · (z + pelvis position, y); without a
+        position and observation, the pelvis stays where the markers put it."""
+        u = markers_mm[..., 2]
+        if position is not None and observation is not None:
+            u = u + self.offset(position, observation)
         return self.scale * jnp.stack([u, markers_mm[..., 1]], axis=-1)
 
-    def log_likelihood(self, markers_mm, observation: Observation, trace=None):
-        d2 = jnp.sum((self.render(markers_mm, trace) - observation.points) ** 2, axis=-1)
+    def log_likelihood(self, markers_mm, observation: Observation, position=None):
+        d2 = jnp.sum((self.render(markers_mm, position, observation) - observation.points) ** 2, axis=-1)
         return -0.5 * jnp.sum(observation.mask * _squared(d2, self.truncate_mm)) / self.sigma_mm**2
+
+
+jax.tree_util.register_dataclass(Markers3D, data_fields=["sigma_mm"], meta_fields=["truncate_mm", "dims"])
+jax.tree_util.register_dataclass(Orthographic2D, data_fields=["sigma_mm", "scale"],
+                                 meta_fields=["truncate_mm", "dims", "offset_dispersion_mm"])

@@ -127,7 +127,7 @@ def plot_2d_overlay(path, skeleton, layout, frames, results: dict, rows, *, titl
     fig, axes = plt.subplots(1, len(rows), figsize=(2.6 * len(rows), 4.2), squeeze=False)
     truth_drawn = False
     for name, r in results.items():
-        offsets = (r.weights * np.asarray(r.particles.get("pelvis_offset", np.zeros_like(r.weights)))).sum(1)
+        offsets = np.zeros(len(r.weights)) if r.image_offset is None else r.image_offset
         pts, bones = skeleton_segments(skeleton, r.expected_pose[rows], layout)
         for ax, k, p in zip(axes[0], rows, pts):
             for a, b in bones:

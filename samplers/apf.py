@@ -2,44 +2,53 @@
 
 One frame, N particles, R annealing layers:
 
-1. Initial particles: uniform draws from the training root latents of all
-   activities (each particle keeps its activity), perturbed with N(0, Σ).
+1. Initial particles: root latents from the hierarchy's ``sample_roots``
+   (for the H-GPLVM: training root latents of every activity, picked
+   uniformly, each particle keeping its activity) perturbed with N(0, Σ);
+   free parameters (the 2D pelvis offset) from N(0, sd²).
 2. Layer r weighs each particle by the observation likelihood of the pose it
    describes: the latents of the nodes being searched (the *frontier*) are
    descended through the conditional means to the leaves and the pose.
 3. β_r is found by bisection so that the survival rate, ESS(w^β) / N, equals
-   α_r; the particles are resampled in proportion to w^β_r.
+   α_r; the particles are resampled in proportion to w^β_r (``resample_fn``).
 4. Back-off: the search descends one level (``schedule``).  For every node
-   newly searched, each resampled particle draws one sample from the node's
-   conditional given its parent, with the covariance inflated to Σ_r; then
-   **crossover**: each such node's N new latents are independently permuted
-   across particles (sampling without replacement), so particle n combines
-   child latents of different parents.  Nodes still searched (back-off has
-   stopped: leaves, or a node above a subtree with no observed markers) keep
-   their latent plus the same N(0, Σ_r) noise.
+   newly searched, each resampled particle takes the node's conditional mean
+   given its (new) parent, dispersed with Σ_r (``disperse_fn``); then
+   **crossover** (``crossover_fn``): each such node's N new latents are
+   permuted across particles, so particle n combines child latents of
+   different parents.  Nodes still searched (back-off has stopped: leaves,
+   or a node above a subtree with no observed markers) keep their latent,
+   dispersed with Σ_r.
 5. After the last layer, the final weights are w^β_R, normalised.
 
 Σ_r is Σ rescaled by the survival rates (Deutscher & Reid): with
 ``noise="cumulative"`` (default) Σ_r = Σ · α_0 ··· α_r, with ``noise="layer"``
-Σ_r = Σ · α_r.  Back-off never goes below a node one of whose children moves
-only missing markers (§4.2, §5.3) unless ``respect_missing=False``.
+Σ_r = Σ · α_r.  Back-off never goes below a node the hierarchy does not mark
+``searchable`` for the observation (one of its children moves only missing
+markers, §4.2, §5.3) unless ``respect_missing=False``.  Free parameters are
+dispersed at every layer with their sd rescaled like Σ: sd · √(Σ_r / Σ).
 
-Extra per-particle parameters an observation model asks for (the pelvis
-offset of the 2D model, §5.2) start at their given value plus their sd and are
-dispersed at every layer with that sd rescaled like Σ.
+Three layers, as in BlackJAX: :func:`init`, :func:`build_kernel` (the
+configuration and the pluggable operators, one signature each:
+``resample_fn(rng_key, weights, num) -> indices``, ``crossover_fn(rng_key,
+latents (N, q)) -> latents``, ``disperse_fn(rng_key, values, sd) -> values``) and
+:func:`make`.  The model is an argument of the compiled functions, so one
+compilation serves every model of the same shapes.  On a target without a
+hierarchy the APF runs on :func:`samplers.base.flat_hierarchy` of it.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import resampling
-from .base import Result, Sampler, expected_pose, extra_parameters, run_frames_vmapped
+from . import base, resampling
 
 
 @dataclass(frozen=True)
@@ -54,6 +63,12 @@ class APFConfig:
     respect_missing: bool = True
     crossover: bool = True
     bisection_steps: int = 60
+
+    def __post_init__(self):
+        if isinstance(self.survival_rate, list):
+            object.__setattr__(self, "survival_rate", tuple(self.survival_rate))
+        if isinstance(self.schedule, list):
+            object.__setattr__(self, "schedule", tuple(self.schedule))
 
     def survival_rates(self) -> np.ndarray:
         a = np.broadcast_to(np.asarray(self.survival_rate, dtype=float), (self.num_layers,))
@@ -81,7 +96,8 @@ class APFConfig:
 
 
 class APFState(NamedTuple):
-    particles: dict  # trace PyTree, leading axis N
+    particles: dict  # position PyTree, leading axis N
+    components: jax.Array  # (N,) int32: each particle's mixture component (activity)
     layer: jax.Array  # int32: the layer about to be weighed
     observation: object
 
@@ -92,6 +108,25 @@ class APFInfo(NamedTuple):
     survival: jax.Array
     frontier: jax.Array  # (num_nodes,) bool: the nodes searched at this layer
     noise: jax.Array  # Σ_r applied after this layer
+
+
+# ---------------------------------------------------------------- operators
+
+
+def permute(rng_key, latents):
+    """Crossover by sampling without replacement: the N latents of a node, permuted."""
+    return latents[jax.random.permutation(rng_key, latents.shape[0])]
+
+
+def no_crossover(rng_key, latents):
+    return latents
+
+
+def gaussian(rng_key, values, sd):
+    """Dispersion: values + sd · N(0, I) (values: an array or a PyTree of them)."""
+    leaves, treedef = jax.tree.flatten(values)
+    keys = [rng_key] if len(leaves) == 1 else list(jax.random.split(rng_key, len(leaves)))
+    return jax.tree.unflatten(treedef, [v + sd * jax.random.normal(k, jnp.shape(v)) for v, k in zip(leaves, keys)])
 
 
 def bisect_beta(loglik, target_survival, steps: int = 60):
@@ -119,130 +154,220 @@ def bisect_beta(loglik, target_survival, steps: int = 60):
     return jnp.exp(0.5 * (lo + hi))
 
 
-def make(model, config: APFConfig | None = None, **options) -> Sampler:
-    """The APF for ``model`` (see :class:`APFConfig` for the options)."""
-    config = config or APFConfig(**options)
-    names = tuple(model.node_names)
-    parent = {n: model.parent(n) for n in names}
-    depth = {n: d for d, level in enumerate(model.levels) for n in level}
-    leaf = {n: not model.children(n) for n in names}
-    N, R = config.num_particles, config.num_layers
-    depths = jnp.asarray(config.depths(len(model.levels)))
-    alphas = jnp.asarray(config.survival_rates())
-    noise = jnp.asarray(config.noise_variances())
-    resample = resampling.SCHEMES[config.resampling]
-    root = model.root
-    root_X, root_act = model.root_training_latents()
-    marker_sets = {n: np.asarray(model.markers_of[n], dtype=np.int32) for n in names}
+# ---------------------------------------------------------------- layer 1: init
 
-    def can_back_off(mask):
-        """Per node: may the search descend below it?  Not if a child moves only missing markers."""
-        out = {}
-        for n in names:
-            ok = jnp.asarray(True)
-            if config.respect_missing:
-                for c in model.children(n):
-                    if marker_sets[c].size:
-                        ok = ok & (jnp.sum(mask[marker_sets[c]]) > 0)
-            out[n] = ok
-        return out
 
-    def frontier(d, can):
-        reached = {root: jnp.asarray(True)}
+def init(rng_key, model, observation, config: APFConfig) -> APFState:
+    """Initial particles: root draws, the other nodes zero (they are descended
+    to before they are weighed), free parameters from N(0, sd²)."""
+    h = base.as_hierarchy(model)
+    N = config.num_particles
+    _, k_noise = jax.random.split(rng_key)
+    k_free = jax.random.fold_in(k_noise, 1)  # free parameters: a key of their own
+    roots, comps = h.sample_roots(rng_key, N, jnp.sqrt(config.sigma))
+    particles = {n: jnp.zeros((N, h.latent_dim(n))) for n in h.nodes[1:]}
+    particles[h.nodes[0]] = roots
+    free = h.free_parameters
+    for key, (name, sd) in zip(jax.random.split(k_free, max(1, len(free))), free.items()):
+        particles[name] = gaussian(key, jnp.zeros(N), sd)
+    return APFState(particles, comps, jnp.asarray(0, jnp.int32), observation)
+
+
+# ---------------------------------------------------------------- layer 2: the kernel
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """One APF layer, configured (hashable: a static argument of the compiled search)."""
+
+    config: APFConfig
+    resample: Callable = field(default=resampling.systematic)
+    crossover: Callable = field(default=permute)
+    disperse: Callable = field(default=gaussian)
+
+    def _frontier(self, h, d, can):
+        """Per node: is it searched at depth ``d``?  Reached from the root and stopping there."""
+        depth = {n: k for k, level in enumerate(h.levels) for n in level}
+        reached = {h.nodes[0]: jnp.asarray(True)}
         in_f = {}
-        for n in names:
+        for n in h.nodes:
             r = reached[n]
-            stop = (depth[n] >= d) | leaf[n] | ~can[n]
+            stop = (depth[n] >= d) | (not h.children(n)) | ~can[n]
             in_f[n] = r & stop
-            for c in model.children(n):
+            for c in h.children(n):
                 reached[c] = r & ~stop
         return in_f
 
-    def effective(particles, in_f):
+    def _can_back_off(self, h, observation):
+        if not self.config.respect_missing:
+            return {n: jnp.asarray(True) for n in h.nodes}
+        return h.searchable(observation)
+
+    def _effective(self, h, particles, comps, in_f):
         """Latents with every node below the frontier set to its conditional mean."""
-        eff, under = {}, {root: jnp.asarray(False)}
-        eff[root] = particles[root]
-        for n in names[1:]:
-            p = parent[n]
-            under[n] = under[p] | in_f[p]
-            mean = jax.vmap(lambda x, a, n=n: model.conditional(n, x, a)[0])(eff[p], particles["activity"])
-            eff[n] = jnp.where(under[n], mean, particles[n])
-        out = dict(particles)
-        out.update(eff)
-        return out
 
-    def loglik(trace, observation):
-        return model.log_likelihood(model.markers(model.decode(trace)), observation, trace)
+        def visit(node, mean, var, pos, under):
+            p = h.parent(node)
+            under = {**under, node: under[p] | in_f[p]}
+            return jnp.where(under[node], mean, pos[node]), under
 
-    batched_loglik = jax.vmap(loglik, in_axes=(0, None))
+        return h.walk(particles, comps, visit, {h.nodes[0]: jnp.asarray(False)}, batched=True)[0]
 
-    def init(rng_key, observation) -> APFState:
-        k1, k2 = jax.random.split(rng_key)
-        k3 = jax.random.fold_in(k2, 1)  # extra parameters: a key of their own
-        i = jax.random.randint(k1, (N,), 0, root_X.shape[0])
-        particles = {n: jnp.zeros((N, model.latent_dim(n))) for n in names}
-        particles[root] = root_X[i] + jnp.sqrt(config.sigma) * jax.random.normal(k2, (N, root_X.shape[1]))
-        particles["activity"] = root_act[i]
-        extras = extra_parameters(model, observation)
-        for key, (k_name, (start, sd)) in zip(jax.random.split(k3, max(1, len(extras))), extras.items()):
-            particles[k_name] = start + sd * jax.random.normal(key, (N,))
-        return APFState(particles, jnp.asarray(0, jnp.int32), observation)
-
-    def weigh(state: APFState):
-        mask = state.observation.mask
-        can = can_back_off(mask)
-        in_f = frontier(depths[state.layer], can)
-        eff = effective(state.particles, in_f)
-        ll = batched_loglik(eff, state.observation)
-        beta = bisect_beta(ll, alphas[state.layer], config.bisection_steps)
+    def weigh(self, state: APFState, model):
+        """The layer's frontier, the descended particles, their weights w^β and β."""
+        h = base.as_hierarchy(model)
+        cfg = self.config
+        can = self._can_back_off(h, state.observation)
+        depths = jnp.asarray(cfg.depths(len(h.levels)))
+        in_f = self._frontier(h, depths[state.layer], can)
+        eff = self._effective(h, state.particles, state.components, in_f)
+        ll = jax.vmap(lambda x, c: base.component(model, c).log_likelihood(x, state.observation))(
+            base.positions_of(h, eff), state.components)
+        alphas = jnp.asarray(cfg.survival_rates())
+        beta = bisect_beta(ll, alphas[state.layer], cfg.bisection_steps)
         lw = beta * jnp.where(jnp.isfinite(ll), ll, -1e30)
         w = jnp.exp(lw - jax.scipy.special.logsumexp(lw))
         return can, in_f, eff, w, beta
 
-    def step(rng_key, state: APFState):
+    def __call__(self, rng_key, state: APFState, model):
         """Weigh layer ``state.layer``, resample, and back off into the next layer."""
+        h = base.as_hierarchy(model)
+        cfg = self.config
+        N, R = cfg.num_particles, cfg.num_layers
+        names = h.nodes
+        root = names[0]
         k_res, k_noise, k_perm = jax.random.split(rng_key, 3)
-        can, in_f, eff, w, beta = weigh(state)
+        can, in_f, eff, w, beta = self.weigh(state, model)
         ess = 1.0 / jnp.sum(w**2)
-        idx = resample(k_res, w, N)
+        idx = self.resample(k_res, w, N)
         chosen = jax.tree.map(lambda v: v[idx], eff)
-        nxt = frontier(depths[jnp.minimum(state.layer + 1, R - 1)], can)
-        var = noise[state.layer]
-        new = dict(chosen)
+        comps = state.components[idx]
+        depths = jnp.asarray(cfg.depths(len(h.levels)))
+        nxt = self._frontier(h, depths[jnp.minimum(state.layer + 1, R - 1)], can)
+        var = jnp.asarray(cfg.noise_variances())[state.layer]
+        sd = jnp.sqrt(var)
         noise_keys = dict(zip(names, jax.random.split(k_noise, len(names))))
         perm_keys = dict(zip(names, jax.random.split(k_perm, len(names))))
-        for n in names:
-            eps = jnp.sqrt(var) * jax.random.normal(noise_keys[n], chosen[n].shape)
-            kept = nxt[n] & in_f[n]
-            fresh = nxt[n] & ~in_f[n]
-            if n == root:
-                drawn = chosen[n]
-            else:
-                p = parent[n]
-                drawn = jax.vmap(lambda x, a, n=n: model.conditional(n, x, a)[0])(new[p], chosen["activity"])
-                if config.crossover:
-                    drawn = drawn[jax.random.permutation(perm_keys[n], N)]
-                    eps = eps[jax.random.permutation(perm_keys[n], N)]
-            new[n] = jnp.where(kept, chosen[n] + eps, jnp.where(fresh, drawn + eps, chosen[n]))
-        # Extra particle parameters (e.g. the pelvis offset) are dispersed with
-        # their own sd, rescaled like Σ.
-        extras = extra_parameters(model, state.observation)
-        k_extra = jax.random.fold_in(k_noise, len(names))
-        for key, (k_name, (_, sd)) in zip(jax.random.split(k_extra, max(1, len(extras))), extras.items()):
-            new[k_name] = chosen[k_name] + sd * jnp.sqrt(var / config.sigma) * jax.random.normal(key, (N,))
+        crossover = self.crossover if cfg.crossover else no_crossover
+
+        # The root is dispersed where it is searched; every node below it,
+        # newly searched, starts from its conditional mean given its new parent.
+        new = dict(chosen)
+        new[root] = jax.tree.map(lambda a, b: jnp.where(nxt[root], a, b),
+                                 self.disperse(noise_keys[root], chosen[root], sd), chosen[root])
+
+        def visit(node, mean, var_, pos, carry):
+            kept = nxt[node] & in_f[node]
+            fresh = nxt[node] & ~in_f[node]
+            kept_value = self.disperse(noise_keys[node], chosen[node], sd)
+            fresh_value = crossover(perm_keys[node], self.disperse(noise_keys[node], mean, sd))
+            return jnp.where(kept, kept_value, jnp.where(fresh, fresh_value, chosen[node])), carry
+
+        new, _ = h.walk(new, comps, visit, batched=True)
+        free = h.free_parameters
+        k_free = jax.random.fold_in(k_noise, len(names))
+        for key, (name, free_sd) in zip(jax.random.split(k_free, max(1, len(free))), free.items()):
+            new[name] = self.disperse(key, chosen[name], free_sd * jnp.sqrt(var / cfg.sigma))
         info = APFInfo(beta, ess, ess / N, jnp.stack([in_f[n] for n in names]), var)
-        return APFState(new, state.layer + 1, state.observation), info
+        return APFState(new, comps, state.layer + 1, state.observation), info
 
-    def run(rng_key, observation) -> Result:
-        k0, k1 = jax.random.split(rng_key)
-        state = init(k0, observation)
-        state, infos = jax.lax.scan(lambda s, k: step(k, s), state, jax.random.split(k1, R - 1))
-        _, in_f, eff, w, beta = weigh(state)
-        last = APFInfo(beta, 1.0 / jnp.sum(w**2), 1.0 / jnp.sum(w**2) / N,
-                       jnp.stack([in_f[n] for n in names]), jnp.asarray(0.0, noise.dtype))
-        info = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), infos, last)
-        poses = jax.vmap(model.decode)(eff)
-        return Result(eff, w, poses, expected_pose(poses, w), info, jnp.asarray(N * R, jnp.int32))
 
-    run_jit = jax.jit(run)
-    return Sampler("apf", init, step, run_jit, run_frames_vmapped(run))
+def build_kernel(config: APFConfig | None = None, *, resample_fn: Callable | None = None,
+                 crossover_fn: Callable | None = None, disperse_fn: Callable | None = None,
+                 **options) -> Kernel:
+    """The APF's layer kernel ``kernel(rng_key, state, model) -> (state, info)``.
+
+    The operators (see the module docstring) default to the scheme named by
+    ``config.resampling``, :func:`permute` (``config.crossover=False`` turns
+    crossover off) and :func:`gaussian`."""
+    config = config or APFConfig(**options)
+    config.survival_rates(), config.noise_variances()  # bad values fail here, not inside jit
+    if resample_fn is None:
+        if config.resampling not in resampling.SCHEMES:
+            raise ValueError(f"resampling {config.resampling!r}: expected one of {', '.join(resampling.SCHEMES)}")
+        resample_fn = resampling.SCHEMES[config.resampling]
+    return Kernel(config, resample_fn, crossover_fn or permute, disperse_fn or gaussian)
+
+
+def run(kernel: Kernel, model, rng_key, observation) -> base.Result:
+    """The whole search for one frame."""
+    cfg = kernel.config
+    k0, k1 = jax.random.split(rng_key)
+    state = init(k0, model, observation, cfg)
+    state, infos = jax.lax.scan(lambda s, k: kernel(k, s, model), state, jax.random.split(k1, cfg.num_layers - 1))
+    _, in_f, eff, w, beta = kernel.weigh(state, model)
+    h = base.as_hierarchy(model)
+    names = h.nodes
+    eff = base.positions_of(h, eff)
+    last = APFInfo(beta, 1.0 / jnp.sum(w**2), 1.0 / jnp.sum(w**2) / cfg.num_particles,
+                   jnp.stack([in_f[n] for n in names]), jnp.asarray(0.0, infos.noise.dtype))
+    info = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), infos, last)
+    poses = base.decode_particles(model, eff, state.components)
+    return base.Result(eff, w, poses, base.expected_pose(poses, w), info,
+                       jnp.asarray(cfg.num_particles * cfg.num_layers, jnp.int32), state.components)
+
+
+# ---------------------------------------------------------------- compiled entry points (model as argument)
+
+
+@partial(jax.jit, static_argnums=0)
+@base.counted("apf.run")
+def _run(kernel, model, rng_key, observation):
+    model = base.resolve(model)
+    return run(kernel, model, rng_key, observation)
+
+
+@partial(jax.jit, static_argnums=0)
+@base.counted("apf.run_frames")
+def _run_frames(kernel, model, rng_keys, observations):
+    model = base.resolve(model)
+    return jax.vmap(lambda k, o: run(kernel, model, k, o))(rng_keys, observations)
+
+
+@partial(jax.jit, static_argnums=0)
+def _init(config, model, rng_key, observation):
+    return init(rng_key, base.resolve(model), observation, config)
+
+
+@partial(jax.jit, static_argnums=0)
+def _step(kernel, model, rng_key, state):
+    return kernel(rng_key, state, base.resolve(model))
+
+
+# ---------------------------------------------------------------- layer 3: the sampler
+
+
+def make(model, config: APFConfig | None = None, *, resample_fn: Callable | None = None,
+         crossover_fn: Callable | None = None, disperse_fn: Callable | None = None, **options) -> base.Sampler:
+    """The APF for ``model`` (see :class:`APFConfig` for the options, :func:`build_kernel` for the operators)."""
+    kernel = build_kernel(config, resample_fn=resample_fn, crossover_fn=crossover_fn, disperse_fn=disperse_fn,
+                          **options)
+    cfg = kernel.config
+    if cfg.num_particles < 1 or cfg.num_layers < 1:
+        raise ValueError(f"the APF needs at least 1 particle and 1 layer, got {cfg.num_particles} and "
+                         f"{cfg.num_layers}")
+    model = base.as_argument(model)
+
+    def run_frames(rng_keys, observations):
+        return _run_frames(kernel, model, base.frame_keys(rng_keys, base.num_frames(observations)), observations)
+
+    return base.Sampler(
+        "apf",
+        lambda rng_key, observation: _init(cfg, model, rng_key, observation),
+        lambda rng_key, state: _step(kernel, model, rng_key, state),
+        lambda rng_key, observation: _run(kernel, model, rng_key, observation),
+        run_frames,
+    )
+
+
+def budget_options(model, *, particles=None, layers=None) -> dict:
+    """The APF spends particles × layers evaluations: its own two options."""
+    out = {}
+    if particles is not None:
+        out["num_particles"] = int(particles)
+    if layers is not None:
+        out["num_layers"] = int(layers)
+    return out
+
+
+make.budget_options = budget_options

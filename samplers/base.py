@@ -1,30 +1,65 @@
-"""The protocol between a model and its samplers, and the sampler registry.
+"""The plug between models and samplers: two small interfaces, a result, a registry.
 
-A sampler sees the model only through :class:`ModelProtocol`: its node
-structure, conditionals, log-prior, log-likelihood, decoding and kinematics.
-Nothing in ``samplers/`` imports ``hgp_ppl``.
+Nothing in ``samplers/`` imports ``hgp_ppl``: a sampler sees a model only
+through these interfaces, and a model is anything that implements them.
 
-Every sampler is built by a factory ``make(model, **options) -> Sampler``:
+**Target** (:class:`Target`) — all a generic sampler (emcee, SMC, NUTS, yours)
+needs.  A *position* is a PyTree of arrays (for the H-GPLVM, a dict of every
+node's latent point, plus any free parameters of the observation model).
+
+- ``sample_prior(rng_key) -> position``: one draw from the prior;
+- ``log_prior(position) -> scalar``;
+- ``log_likelihood(position, observation) -> scalar``;
+- ``decode(position) -> pose``: what is scored (a pose vector).
+
+The log-density is ``log_prior + log_likelihood`` (:func:`logdensity`).  A
+target whose prior is a mixture over a discrete choice (the H-GPLVM's
+activities: one root per training activity) says so with ``num_components``
+and ``component(index) -> Target``, the target given that choice (``index``
+may be a traced integer, so a batch of particles can each hold their own);
+the mixture's weights are equal.  Generic samplers run on
+:func:`components` (a plain target is its own single component) and never
+look inside positions for the choice.
+
+**Hierarchy** (:class:`Hierarchy`) — the extra that back-off samplers (the
+APF) need: the static tree (``nodes``, ``parent``, ``children``, ``levels``),
+each node's Gaussian conditional given its parent (``conditional``), one
+top-down traversal of the tree (``walk(positions, components, visit, carry,
+batched=...)``: for every node below the root, parents first, ``positions[node],
+carry = visit(node, mean, var, positions, carry)`` with the node's conditional
+``mean, var`` given its parent's current value; the model derives its own
+sampling, prior and descent from it too), root draws (``sample_roots``), which nodes a
+search may descend below for an observation (``searchable``), and the
+position entries that are not tree nodes (``free_parameters``: name ->
+dispersion sd).  :func:`flat_hierarchy` turns any target into a one-node
+hierarchy, so the APF runs on targets without a tree.
+
+**Samplers** come in three layers, as in BlackJAX: ``init(...)`` (a state),
+``build_kernel(config...) -> kernel(rng_key, state, model) -> (state, info)``
+(configuration closed over; the model is an *argument*, a PyTree, so one
+compiled kernel serves every model of the same shapes), and a top-level
+factory ``make(model, **options) -> Sampler`` registered by name.  A
+:class:`Sampler` has
 
 - ``init(rng_key, observation) -> state`` and ``step(rng_key, state) ->
-  (state, info)`` are pure functions (BlackJAX style): keys go in explicitly,
-  the state holds only what the next step needs, the info record holds
-  diagnostics;
-- ``run(rng_key, observation) -> Result`` runs the whole search for one frame;
-- ``run_frames(rng_keys, observations) -> Result`` runs independent frames,
-  one key per frame (so a frame's answer does not depend on which other
-  frames share its batch; a single key is split, see :func:`frame_keys`),
-  batched: a leading frame axis on every field of the result.
+  (state, info)``;
+- ``run(rng_key, observation) -> Result``: the whole search for one frame;
+- ``run_frames(rng_keys, observations) -> Result``: independent frames, one
+  key per frame (:func:`frame_keys`), a leading frame axis on every field.
 
-Factories are registered by name (:func:`register`, :func:`get`); third-party
-packages add theirs through the ``hgp_ppl.samplers`` entry-point group, whose
-entries point at a factory.
+A factory may carry ``budget_options(model, *, particles, layers) -> dict``
+(see :func:`budget_options`): how it spends the budget of an APF with that
+many particles and layers.  Factories are registered by name
+(:func:`register`, :func:`get`); third-party packages add theirs through the
+``hgp_ppl.samplers`` entry-point group.
 """
 
 from __future__ import annotations
 
+import collections
+import functools
 from collections.abc import Callable
-from typing import Any, NamedTuple, Protocol, runtime_checkable
+from typing import Any, ClassVar, NamedTuple, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -32,42 +67,170 @@ import jax.numpy as jnp
 ENTRY_POINT_GROUP = "hgp_ppl.samplers"
 
 
-@runtime_checkable
-class ModelProtocol(Protocol):
-    """What a sampler may ask of a model."""
+# ---------------------------------------------------------------- interfaces
 
-    node_names: tuple[str, ...]
-    root: str
-    leaves: tuple[str, ...]
-    levels: tuple[tuple[str, ...], ...]
-    activities: tuple[str, ...]
-    markers_of: dict[str, tuple[int, ...]]
+
+@runtime_checkable
+class Target(Protocol):
+    """What a generic sampler may ask of a model (see the module docstring)."""
+
+    def sample_prior(self, rng_key) -> Any: ...
+    def log_prior(self, position) -> jax.Array: ...
+    def log_likelihood(self, position, observation) -> jax.Array: ...
+    def decode(self, position) -> jax.Array: ...
+
+
+@runtime_checkable
+class Hierarchy(Protocol):
+    """What a back-off sampler may ask of a model on top of :class:`Target`."""
+
+    nodes: tuple[str, ...]  # top-down, the root first
+    levels: tuple[tuple[str, ...], ...]  # nodes by depth; levels[0] == (root,)
+    free_parameters: dict  # position entries that are not nodes: name -> dispersion sd
+    num_components: int
 
     def parent(self, node: str) -> str | None: ...
     def children(self, node: str) -> tuple[str, ...]: ...
     def latent_dim(self, node: str) -> int: ...
-    def root_training_latents(self) -> tuple[Any, Any]: ...
-    def training_trace(self, i: int) -> dict: ...
-    def conditional(self, node: str, parent_latent, activity=0): ...
-    def descend(self, trace: dict, frontier=None) -> dict: ...
-    def decode(self, trace: dict): ...
-    def markers(self, pose): ...
-    def log_prior(self, trace: dict): ...
-    def log_likelihood(self, marker_positions, observation, trace=None): ...
-    # Optional: ``particle_parameters(observation) -> {name: (initial, sd)}``,
-    # extra per-particle parameters of the observation model (see ``extra_parameters``).
-    def logdensity(self, trace: dict, observation): ...
+    def conditional(self, node: str, parent_latent, component) -> tuple[jax.Array, jax.Array]: ...
+    def walk(self, positions, components, visit, carry=None, *, batched: bool = False): ...
+    def sample_roots(self, rng_key, num: int, sd) -> tuple[jax.Array, jax.Array]: ...
+    def searchable(self, observation) -> dict: ...
+
+
+def logdensity(target, position, observation):
+    """``log_prior + log_likelihood``: the one log-density every sampler targets."""
+    return target.log_prior(position) + target.log_likelihood(position, observation)
+
+
+def num_components(target) -> int:
+    return int(getattr(target, "num_components", 1))
+
+
+def component(target, index):
+    """The target given mixture component ``index`` (a plain target: itself)."""
+    return target.component(index) if hasattr(target, "component") else target
+
+
+def components(target) -> tuple:
+    """The mixture components of ``target``, one target each (equal weights)."""
+    return tuple(component(target, a) for a in range(num_components(target)))
+
+
+class _Flat:
+    """A one-node hierarchy over a whole target (see :func:`flat_hierarchy`)."""
+
+    nodes = ("position",)
+    levels = (("position",),)
+    free_parameters: ClassVar[dict] = {}
+
+    def __init__(self, target):
+        self.target = target
+        self.num_components = num_components(target)
+
+    def parent(self, node):
+        return None
+
+    def children(self, node):
+        return ()
+
+    def latent_dim(self, node):
+        raise ValueError("a flat hierarchy's one node is the whole position, a PyTree")
+
+    def conditional(self, node, parent_latent, component):
+        raise ValueError("a flat hierarchy has one node: nothing below it")
+
+    def walk(self, positions, components, visit, carry=None, *, batched=False):
+        return dict(positions), carry
+
+    def sample_roots(self, rng_key, num, sd):
+        """Prior draws (``sd`` unused: the prior sets the spread), components uniform."""
+        k_comp, k_draw = jax.random.split(rng_key)
+        comp = jax.random.randint(k_comp, (num,), 0, self.num_components)
+        draws = jax.vmap(lambda k, c: component(self.target, c).sample_prior(k))(
+            jax.random.split(k_draw, num), comp)
+        return draws, comp
+
+    def searchable(self, observation):
+        return {"position": jnp.asarray(True)}
+
+
+def flat_hierarchy(target):
+    """``target`` as a one-node hierarchy whose node ``"position"`` is the
+    whole position: the APF on it anneals and disperses, nothing to back off."""
+    return _Flat(target)
+
+
+def positions_of(hierarchy, particles):
+    """The target's positions held by a hierarchy's particles: the same dict
+    for a model's own hierarchy, the one node's value for a flat one."""
+    return particles["position"] if isinstance(hierarchy, _Flat) else particles
+
+
+def as_hierarchy(model):
+    """``model`` if it is a :class:`Hierarchy`, else :func:`flat_hierarchy` of it."""
+    return model if isinstance(model, Hierarchy) else flat_hierarchy(model)
+
+
+# ---------------------------------------------------------------- models as jit arguments
+
+
+class _Identity:
+    """Hashes and compares a Python object by identity (a static jit argument)."""
+
+    def __init__(self, obj):
+        self.obj = obj
+
+    def __hash__(self):
+        return id(self.obj)
+
+    def __eq__(self, other):
+        return isinstance(other, _Identity) and other.obj is self.obj
+
+
+@jax.tree_util.register_pytree_node_class
+class _Closed:
+    """A model that is not a PyTree, carried through ``jit`` as static data."""
+
+    def __init__(self, key: _Identity):
+        self.key = key
+
+    def tree_flatten(self):
+        return (), self.key
+
+    @classmethod
+    def tree_unflatten(cls, key, _):
+        return cls(key)
+
+
+def as_argument(model):
+    """``model`` ready to be passed into a jitted function: as it is if it is a
+    PyTree (one compilation for every model of the same shapes), else wrapped
+    as static data (one compilation per model object).  :func:`resolve` undoes it."""
+    leaves = jax.tree.leaves(model)
+    if len(leaves) == 1 and leaves[0] is model:
+        return _Closed(_Identity(model))
+    return model
+
+
+def resolve(model):
+    """The model :func:`as_argument` wrapped."""
+    return model.key.obj if isinstance(model, _Closed) else model
+
+
+# ---------------------------------------------------------------- results
 
 
 class Result(NamedTuple):
     """A sampler's answer for one frame (or, from ``run_frames``, for each).
 
-    ``particles``: trace PyTree with a leading particle axis (N, ...);
+    ``particles``: position PyTree with a leading particle axis (N, ...);
     ``weights``: normalised (N,); ``poses``: the decoded poses (N, P);
-    ``expected_pose``: Σ πₙ xₙ in joint-angle space (P,);
+    ``expected_pose``: Σ πₙ xₙ in pose space (P,);
     ``info``: per-step diagnostics (PyTree with a leading step axis);
     ``logdensity_evaluations``: how many log-density (or log-likelihood)
-    evaluations were spent.
+    evaluations were spent; ``components``: (N,) int, the mixture component
+    (activity) of each particle.
     """
 
     particles: Any
@@ -76,6 +239,7 @@ class Result(NamedTuple):
     expected_pose: jax.Array
     info: Any
     logdensity_evaluations: jax.Array
+    components: jax.Array
 
 
 class Sampler(NamedTuple):
@@ -86,15 +250,13 @@ class Sampler(NamedTuple):
     run_frames: Callable
 
 
-def extra_parameters(model, observation) -> dict:
-    """The model's extra per-particle parameters for ``observation`` (none if
-    it declares none): ``{name: (initial value, dispersion sd)}``."""
-    fn = getattr(model, "particle_parameters", None)
-    return {} if fn is None else dict(fn(observation))
-
-
 def expected_pose(poses, weights):
     return jnp.sum(weights[:, None] * poses, axis=0)
+
+
+def decode_particles(model, particles, comps):
+    """Poses (N, P) of particles (N, ...) with components (N,)."""
+    return jax.vmap(lambda x, c: component(model, c).decode(x))(particles, comps)
 
 
 def frame_keys(rng_keys, num_frames: int):
@@ -109,24 +271,29 @@ def frame_keys(rng_keys, num_frames: int):
     return keys
 
 
-def run_frames_vmapped(run: Callable) -> Callable:
-    """``run_frames`` for a pure-JAX ``run``: one jitted vmap over frames."""
-    batched = jax.jit(jax.vmap(run))
-
-    def run_frames(rng_keys, observations):
-        return batched(frame_keys(rng_keys, jax.tree.leaves(observations)[0].shape[0]), observations)
-
-    return run_frames
+def num_frames(observations) -> int:
+    return jax.tree.leaves(observations)[0].shape[0]
 
 
-def run_frames_looped(run: Callable) -> Callable:
-    """``run_frames`` for a sampler whose ``run`` is not a JAX function."""
+# ---------------------------------------------------------------- tracing
 
-    def run_frames(rng_keys, observations):
-        out = [run(k, jax.tree.map(lambda x, i=i: x[i], observations)) for i, k in enumerate(rng_keys)]
-        return jax.tree.map(lambda *xs: jnp.stack(xs), *out)
+#: How often each counted function has been traced (compiled) in this process.
+TRACES: collections.Counter = collections.Counter()
 
-    return run_frames
+
+def counted(name: str):
+    """Count the traces of a function to be jitted: its Python body runs once
+    per compilation, so ``TRACES[name]`` says how often it was compiled."""
+
+    def wrap(fn):
+        @functools.wraps(fn)
+        def inner(*args, **kwargs):
+            TRACES[name] += 1
+            return fn(*args, **kwargs)
+
+        return inner
+
+    return wrap
 
 
 # ---------------------------------------------------------------- registry
@@ -142,6 +309,11 @@ _LAZY: dict[str, str] = {  # built-ins, imported on first use
 def register(name: str, factory: Callable[..., Sampler]) -> None:
     """Make ``factory(model, **options) -> Sampler`` available as ``name``."""
     _REGISTRY[name] = factory
+
+
+def unregister(name: str) -> None:
+    """Forget ``name`` (a built-in or entry point is found again on next use)."""
+    _REGISTRY.pop(name, None)
 
 
 def _load(target: str) -> Callable[..., Sampler]:
@@ -180,3 +352,27 @@ def get(name: str) -> Callable[..., Sampler]:
 def make(name: str, model, **options) -> Sampler:
     """Build the sampler ``name`` for ``model``."""
     return get(name)(model, **options)
+
+
+class BudgetError(ValueError):
+    """A sampler cannot spend the budget it was given."""
+
+
+def budget_options(name: str, model, *, particles: int | None = None, layers: int | None = None) -> dict:
+    """The options of sampler ``name`` for the budget of an APF with
+    ``particles`` × ``layers`` log-density evaluations per frame (None: the
+    sampler's defaults).
+
+    Each sampler translates the budget itself (its factory's
+    ``budget_options``, which also says what None means for it); a sampler
+    without one runs with its own defaults and refuses an explicit budget
+    rather than ignoring it.
+    """
+    factory = get(name)
+    translate = getattr(factory, "budget_options", None)
+    if translate is not None:
+        return dict(translate(model, particles=particles, layers=layers))
+    if particles is None and layers is None:
+        return {}
+    raise BudgetError(f"sampler {name!r} does not say how to spend a budget of particles × layers "
+                      "(its factory has no budget_options); run it without --particles/--layers")

@@ -7,16 +7,21 @@
     every step) becomes ``posterior`` with the walkers as chains and the steps
     as draws, so ``arviz.ess`` and ``arviz.rhat`` apply; ``sample_stats``
     holds each walker's log-density (``lp``) and whether its proposal was
-    accepted, ``constant_data`` each walker's activity;
+    accepted, ``constant_data`` each walker's activity (its mixture
+    component, ``result.components``: fixed over the steps);
   * a **weighted particle set** (APF, SMC, or emcee's final walkers with
     ``chain=False``) becomes one chain of N draws: resampled to equal
     weights (systematic resampling, ``resample=True``, the default) or kept
     as is with the normalised weights in ``sample_stats.weight`` (ArviZ's
     own statistics ignore that weight).
 
-  The ``posterior`` has one variable per latent node (``<node>_dim`` for its
-  coordinates), ``activity``, and ``pose``: the decoded pose (for the chain,
-  only when ``model`` is given).
+  The ``posterior`` has one variable per entry of the position (for the
+  H-GPLVM, a dict: every latent node, the model's nodes first, then any free
+  parameter; ``<name>_dim`` for a vector's coordinates; a target whose
+  position is a bare array, such as the toys, has the one variable
+  ``position``), for a particle set ``activity`` (each draw's component), and
+  ``pose``: the decoded pose (for the chain, only when ``model`` is given,
+  each walker decoded by its component of ``model``).
 
 - :func:`evaluations` is the number of log-density (or log-likelihood)
   evaluations a result spent, summed over frames.
@@ -32,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import resampling
+from . import base, resampling
 
 
 def _arviz():
@@ -58,14 +63,48 @@ def _one_frame(result, frame):
     return jax.tree.map(lambda x: x[frame], result)
 
 
-def _latent_names(trace, model):
-    """The trace's continuous entries: the model's nodes in order, then any others."""
-    first = tuple(model.node_names) if model is not None else ()
-    return first + tuple(k for k in trace if k != "activity" and k not in first)
+_RESERVED = frozenset({"activity", "pose"})
 
 
-def _dims(names, extra=()):
-    return {n: list(extra) + [f"{n}_dim"] for n in names}
+def _variables(positions, model=None) -> dict:
+    """A position PyTree with leading axes as named arrays: a dict's entries
+    (the model's nodes first, in order, then the others), a bare array as
+    ``position``, any other PyTree by its key paths."""
+    if isinstance(positions, dict):
+        first = tuple(n for n in getattr(model, "nodes", ()) if n in positions)
+        names = first + tuple(k for k in positions if k not in first)
+        out = {str(k): np.asarray(positions[k]) for k in names}
+    elif not jax.tree_util.treedef_is_leaf(jax.tree.structure(positions)):
+        paths = jax.tree_util.tree_flatten_with_path(positions)[0]
+        out = {"_".join(str(getattr(k, "key", getattr(k, "name", getattr(k, "idx", k)))) for k in path):
+               np.asarray(v) for path, v in paths}
+    else:
+        return {"position": np.asarray(positions)}
+    clash = sorted(set(out) & _RESERVED)
+    if clash:
+        raise ValueError(f"position entries {clash} clash with the posterior's own variables {sorted(_RESERVED)}")
+    return out
+
+
+def _dims(variables, lead: int) -> dict:
+    """ArviZ dims of each variable's trailing (per-draw) axes."""
+    out = {}
+    for n, v in variables.items():
+        extra = v.ndim - lead
+        out[n] = [f"{n}_dim"] if extra == 1 else [f"{n}_dim_{i}" for i in range(extra)]
+    return out
+
+
+@jax.jit
+def _decode_rows(model, positions, comps):
+    return base.decode_particles(base.resolve(model), positions, comps)
+
+
+def _decode(model, positions, comps):
+    """Poses (B, P) of positions (B, ...) with components (B,), the model an
+    argument of the compiled decoder (as in the samplers, so the poses round
+    as theirs do)."""
+    return np.asarray(_decode_rows(base.as_argument(model), positions, jnp.asarray(comps)))
 
 
 def to_inference_data(result, model=None, *, frame: int | None = None, chain: bool | None = None,
@@ -73,11 +112,11 @@ def to_inference_data(result, model=None, *, frame: int | None = None, chain: bo
     """``result`` (a sampler's Result, one frame or ``frame=i`` of several) as InferenceData.
 
     ``chain``: use the ensemble chain in ``result.info.chain`` (default: when
-    there is one).  ``activity``: keep only the walkers of that activity (the
-    chain view; walkers of different roots explore different spaces, and
-    R-hat across them means nothing).  ``resample``/``rng_key``: for a
-    weighted particle set, resample to equal weights with this key (default
-    ``PRNGKey(0)``).  ``model``: names the nodes and decodes the chain's poses.
+    there is one).  ``activity``: keep only the walkers of that activity
+    (mixture component, from ``result.components``; the chain view: walkers
+    of different roots explore different spaces, and R-hat across them means
+    nothing).  ``resample``/``rng_key``: for a weighted particle set,
+    resample to equal weights with this key (default ``PRNGKey(0)``).  ``model``: orders the nodes and decodes the chain's poses.
     """
     result = _one_frame(result, frame)
     has_chain = hasattr(result.info, "chain")
@@ -96,21 +135,27 @@ def _with_attrs(idata, attrs):
     return idata
 
 
+def _components(result, n: int) -> np.ndarray:
+    comps = getattr(result, "components", None)
+    return np.zeros(n, np.int32) if comps is None else np.asarray(comps).astype(np.int32)
+
+
 def _chain_data(result, model, activity, attrs):
     az = _arviz()
     info = result.info
-    trace = {k: np.asarray(v) for k, v in info.chain.items()}  # (S, W, ...)
-    walker_act = trace["activity"][0]
-    keep = np.ones(walker_act.shape[0], bool) if activity is None else walker_act == activity
+    chain = _variables(jax.tree.map(np.asarray, info.chain), model)  # (S, W, ...)
+    S, W = next(iter(chain.values())).shape[:2]
+    walker_comp = _components(result, W)  # constant over the steps
+    keep = np.ones(W, bool) if activity is None else walker_comp == activity
     if not keep.any():
         raise ValueError(f"no walkers of activity {activity}")
-    names = _latent_names(trace, model)
-    posterior = {n: np.swapaxes(trace[n][:, keep], 0, 1) for n in names}  # (W, S, q)
-    dims = _dims(names)
+    posterior = {n: np.swapaxes(v[:, keep], 0, 1) for n, v in chain.items()}  # (W, S, ...)
+    dims = _dims(posterior, 2)
     if model is not None:
-        S, W = trace[names[0]].shape[0], int(keep.sum())
-        flat = {k: jnp.asarray(v[:, keep].reshape((S * W,) + v.shape[2:])) for k, v in trace.items()}
-        poses = np.asarray(jax.jit(jax.vmap(model.decode))(flat)).reshape(S, W, -1)
+        K = int(keep.sum())
+        flat = jax.tree.map(lambda v: jnp.asarray(np.asarray(v)[:, keep].reshape((S * K,) + v.shape[2:])),
+                            info.chain)
+        poses = _decode(model, flat, np.tile(walker_comp[keep], S)).reshape(S, K, -1)
         posterior["pose"] = np.swapaxes(poses, 0, 1)
         dims["pose"] = ["pose_dim"]
     stats = {"lp": np.swapaxes(np.asarray(info.log_prob)[:, keep], 0, 1),
@@ -120,7 +165,7 @@ def _chain_data(result, model, activity, attrs):
         # ensembles' walkers often do; the layout here is (chain, draw) by construction.
         warnings.filterwarnings("ignore", message="More chains", category=UserWarning)
         idata = az.from_dict(posterior=posterior, sample_stats=stats,
-                             constant_data={"walker_activity": walker_act[keep]},
+                             constant_data={"walker_activity": walker_comp[keep]},
                              dims={**dims, "walker_activity": ["chain"]})
     return _with_attrs(idata, attrs)
 
@@ -135,12 +180,10 @@ def _particle_data(result, model, resample, rng_key, attrs):
         key = jax.random.PRNGKey(0) if rng_key is None else rng_key
         idx = resampling.systematic(key, w, n)
     idx = np.asarray(idx)
-    trace = {k: np.asarray(v)[idx] for k, v in result.particles.items()}
-    names = _latent_names(trace, model)
-    posterior = {k: trace[k][None] for k in names}
-    posterior["activity"] = trace["activity"][None]
+    posterior = {k: v[idx][None] for k, v in _variables(jax.tree.map(np.asarray, result.particles), model).items()}
+    dims = {**_dims(posterior, 2), "pose": ["pose_dim"]}
+    posterior["activity"] = _components(result, n)[idx][None]
     posterior["pose"] = np.asarray(result.poses)[idx][None]
-    dims = {**_dims(names), "pose": ["pose_dim"]}
     weight = np.full(n, 1.0 / n) if resample else np.asarray(w)
     stats = {"weight": weight[None], "particle": idx[None]}
     attrs = {**attrs, "resampled": int(resample)}

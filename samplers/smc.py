@@ -1,19 +1,18 @@
-"""Adaptive tempered SMC (BlackJAX) on the model's full trace.
+"""Adaptive tempered SMC (BlackJAX) on a target.
 
 The target is tempered from the prior to the posterior,
-``p_λ(trace) ∝ p(trace) · L(trace)^λ``, λ going 0 → 1, with the model's own
-``log_prior`` and ``log_likelihood`` (of the markers of the decoded pose), so
-at λ = 1 it is ``model.logdensity``.  Each stage (BlackJAX's
-``adaptive_tempered_smc``):
+``p_λ(x) ∝ p(x) · L(x)^λ``, λ going 0 → 1, with the target's own
+``log_prior`` and ``log_likelihood``, so at λ = 1 it is the target's
+log-density.  Each stage (BlackJAX's ``adaptive_tempered_smc``):
 
 1. the next λ is found by bisection so that the incremental weights
    ``L^(λ' − λ)`` keep an ESS of ``target_ess · N``;
 2. the particles are resampled by their current weights and each takes
    ``num_mcmc_steps`` random-walk Metropolis steps targeting ``p_λ``; the
    Gaussian step is ``c · L_a z`` with ``L_a`` the Cholesky factor of the
-   weighted covariance of the particles of the same activity a (so a child's
-   step follows its parent's, as the narrow conditionals demand) and the
-   multiplier ``c`` starting at ``step_scale`` (default 2.38 / √D) and
+   weighted covariance of the particles of the same mixture component a (so a
+   child's step follows its parent's, as the narrow conditionals demand) and
+   the multiplier ``c`` starting at ``step_scale`` (default 2.38 / √D) and
    adapted after each stage towards an acceptance rate of 0.234:
    ``c ← c · exp(4 (acceptance − 0.234))``;
 3. the particles are reweighted by ``L^(λ' − λ)``.
@@ -22,25 +21,14 @@ Stages repeat until λ = 1; the last stage allowed (``max_stages``, or fewer
 to keep within ``budget`` log-likelihood evaluations) jumps to λ = 1 whatever
 the ESS.
 
-**Initial particles from the prior, through the protocol.**  Every particle
-keeps an activity (fixed throughout, like the APF's): ``activity=a`` gives all
-of them a, ``activity=None`` splits them evenly over the activities, under a
-uniform prior over activities, so resampling moves mass between activities as
-the observation favours them.  The root latent is drawn around a uniformly
-chosen training root latent of its activity with N(0, init_scale² I); every
-node below is drawn from ``model.conditional`` given its parent (ancestral
-sampling).  The initial weights correct the root proposal to the exact prior:
-``w₀ ∝ p(trace) / q(trace)``.  For the H-GPLVM, whose root prior is a kernel
-density over the training root latents, ``init_scale`` equal to its bandwidth
-(0.5 by default) makes q the prior and w₀ uniform.
-
-**Extra particle parameters** (``particle_parameters``, e.g. the 2D pelvis
-offset) are flat under the model's prior, so there is nothing to draw them
-from: each gets a reference N(initial, sd²) with the model's initial value and
-sd, and SMC tempers ``p(x) · q(o)^(1−λ) · L^λ`` (:func:`tempering_fns`), the
-reference at λ = 0 and ``model.logdensity`` at λ = 1.  The reference should be
-at least as wide as the posterior of the parameter (the 2D pelvis offset's, 50
-mm, is).
+**Initial particles are prior draws.**  For a mixture target (the H-GPLVM's
+activities, :func:`samplers.base.components`) every particle keeps a
+component (fixed throughout, like the APF's): ``activity=a`` gives all of them
+a, ``activity=None`` splits them evenly over the components, under the
+mixture's equal weights, so resampling moves mass between components as the
+observation favours them.  Each particle is a draw from its component's
+``sample_prior``; the initial weights correct the even split to the equal
+mixture weights (uniform when the split is exact).
 
 **Counting.**  Per stage BlackJAX evaluates the log-likelihood of every
 particle ``num_mcmc_steps + 3`` times: once to choose λ, once to start the
@@ -51,24 +39,26 @@ stages.
 ``info`` (one row per possible stage, ``max_stages`` rows; ``active`` marks
 the stages that ran): the tempering λ reached, the ESS after reweighting, the
 random walk's acceptance rate, and the running log-evidence estimate
-log p(observation) (conditional on the activity when one is fixed).
+log p(observation) (conditional on the component when one is fixed).
 
-BlackJAX is an optional dependency: ``pip install 'hgp-ppl[smc]'``.
+Three layers: :func:`init`, :func:`build_kernel` (one stage) and :func:`make`;
+the target is an argument of the compiled functions.  BlackJAX is an optional
+dependency: ``pip install 'hgp-ppl[smc]'``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import resampling
-from .base import Result, Sampler, expected_pose, extra_parameters, frame_keys
+from . import base, resampling
+from .emcee import Layout
 
-LOG_2PI = float(np.log(2 * np.pi))
 TARGET_ACCEPTANCE = 0.234
 ADAPTATION_RATE = 4.0  # step multiplier *= exp(rate · (acceptance − target)), the exponent clipped to ±2
 
@@ -91,8 +81,7 @@ class SMCConfig:
     num_particles: int = 200
     num_mcmc_steps: int = 5
     target_ess: float = 0.5
-    activity: int | None = None  # None: every activity, particles split evenly
-    init_scale: float = 0.5  # std of the root proposal around the training root latents
+    activity: int | None = None  # None: every component, particles split evenly
     step_scale: float | None = None  # initial random-walk multiplier of the particle covariance's
     #                                  Cholesky factor; default 2.38 / sqrt(D), then adapted
     max_stages: int = 50
@@ -110,9 +99,23 @@ class SMCConfig:
                 f"({self.num_mcmc_steps} MCMC steps + 3) = {per_stage} log-likelihood evaluations")
         return min(self.max_stages, self.budget // per_stage)
 
+    def validate(self, num_components: int) -> None:
+        if self.activity is not None and not 0 <= int(self.activity) < num_components:
+            raise ValueError(f"activity {self.activity} out of range: the target has {num_components} components")
+        if not 0 < self.target_ess < 1:
+            raise ValueError(f"target_ess must lie in (0, 1), got {self.target_ess}")
+        if self.max_stages < 1 or self.num_mcmc_steps < 1:
+            raise ValueError("max_stages and num_mcmc_steps must be at least 1")
+        if self.resampling not in resampling.SCHEMES:
+            raise ValueError(f"resampling {self.resampling!r}: expected one of {', '.join(resampling.SCHEMES)}")
+        groups = num_components if self.activity is None else 1
+        if self.num_particles < groups:
+            raise ValueError(f"{self.num_particles} particles for {groups} components")
+        self.stage_cap()
+
 
 class SMCState(NamedTuple):
-    particles: dict  # trace PyTree, leading axis N
+    particles: dict  # {"position": position PyTree (N, ...), "component": (N,) int32}
     weights: jax.Array  # (N,) normalised
     tempering: jax.Array  # λ
     log_evidence: jax.Array  # running estimate of log p(observation)
@@ -130,154 +133,70 @@ class SMCInfo(NamedTuple):
     active: jax.Array  # bool: the stage ran (False: λ had reached 1)
 
 
-def logprior_fn(model):
-    """log p(trace): the model's ``log_prior``."""
-    return model.log_prior
-
-
-def loglikelihood_fn(model, observation):
-    """log p(observation | trace): decode, markers, the model's ``log_likelihood``."""
-    def loglik(trace):
-        return model.log_likelihood(model.markers(model.decode(trace)), observation, trace)
-
-    return loglik
-
-
-def _gauss_logpdf(x, mean, sd):
-    return -0.5 * jnp.sum(((x - mean) / sd) ** 2 + 2 * jnp.log(sd) + LOG_2PI)
-
-
-def tempering_fns(model, observation):
-    """The (log-prior, log-likelihood) pair SMC tempers between; their sum is
-    ``model.logdensity``.
-
-    Without extra particle parameters they are :func:`logprior_fn` and
-    :func:`loglikelihood_fn`.  The model's prior leaves extra parameters (the
-    2D pelvis offset) flat, so there is nothing to draw them from: each gets a
-    reference N(initial, sd²) from ``particle_parameters``, added to the prior
-    and taken off the likelihood, so the tempered target is
-    ``p(x) · q(o)^(1−λ) · L^λ``, the reference at λ = 0 and the model at λ = 1."""
-    prior, lik = logprior_fn(model), loglikelihood_fn(model, observation)
-    extras = extra_parameters(model, observation)
-    if not extras:
-        return prior, lik
-
-    def reference(trace):
-        return sum(_gauss_logpdf(trace[k], start, sd) for k, (start, sd) in extras.items())
-
-    return (lambda t: prior(t) + reference(t)), (lambda t: lik(t) - reference(t))
-
-
 def _finite(x):
     return jnp.where(jnp.isfinite(x), x, -1e30)
 
 
-def make(model, config: SMCConfig | None = None, **options) -> Sampler:
-    """Adaptive tempered SMC for ``model`` (see :class:`SMCConfig` for the options)."""
+def _split(config: SMCConfig, num_components: int):
+    """Each particle's component, and log (mixture weight / share of particles)."""
+    acts = tuple(range(num_components)) if config.activity is None else (int(config.activity),)
+    N = config.num_particles
+    sizes = [N // len(acts) + (g < N % len(acts)) for g in range(len(acts))]
+    comps = np.concatenate([np.full(n, a) for a, n in zip(acts, sizes)]).astype(np.int32)
+    ratio = np.concatenate([np.full(n, np.log(1.0 / len(acts)) - np.log(n / N)) for n in sizes])
+    return jnp.asarray(comps), jnp.asarray(ratio)
+
+
+def tempering_fns(target, observation):
+    """The (log-prior, log-likelihood) pair SMC tempers between, as functions of
+    an SMC particle ``{"position", "component"}``; their sum is the component's log-density."""
+
+    def log_prior(p):
+        return base.component(target, p["component"]).log_prior(p["position"])
+
+    def log_lik(p):
+        return _finite(base.component(target, p["component"]).log_likelihood(p["position"], observation))
+
+    return log_prior, log_lik
+
+
+# ---------------------------------------------------------------- layer 1: init
+
+
+def init(rng_key, target, observation, config: SMCConfig) -> SMCState:
+    """Prior draws, each particle in its component."""
+    comps, ratio = _split(config, base.num_components(target))
+    N = config.num_particles
+    positions = jax.vmap(lambda k, c: base.component(target, c).sample_prior(k))(jax.random.split(rng_key, N),
+                                                                                  comps)
+    logw = _finite(ratio)
+    lse = jax.scipy.special.logsumexp(logw)
+    w = jnp.exp(logw - lse)
+    D = Layout.of(jax.tree.map(lambda v: v[0], positions)).size
+    scale = config.step_scale if config.step_scale is not None else 2.38 / np.sqrt(D)
+    return SMCState({"position": positions, "component": comps}, w, jnp.asarray(0.0), lse - jnp.log(N),
+                    jnp.asarray(0, jnp.int32), jnp.asarray(scale, w.dtype), observation)
+
+
+# ---------------------------------------------------------------- layer 2: one stage
+
+
+def build_kernel(config: SMCConfig):
+    """``kernel(rng_key, state, target) -> (state, info)``: one tempering stage
+    (a no-op, ``active=False``, once λ = 1)."""
     _blackjax()
     from blackjax.mcmc import random_walk
     from blackjax.smc import ess as ess_lib
     from blackjax.smc import solver, tempered
 
-    config = config or SMCConfig(**options)
-    names = tuple(model.node_names)
-    dims = tuple(int(model.latent_dim(n)) for n in names)
-    D = sum(dims)
-    N, K = int(config.num_particles), int(config.num_mcmc_steps)
-    A = len(model.activities)
-    if config.activity is not None and not 0 <= int(config.activity) < A:
-        raise ValueError(f"activity {config.activity} out of range: the model has {A} activities")
-    if not 0 < config.target_ess < 1:
-        raise ValueError(f"target_ess must lie in (0, 1), got {config.target_ess}")
-    if config.max_stages < 1 or K < 1:
-        raise ValueError("max_stages and num_mcmc_steps must be at least 1")
+    K = int(config.num_mcmc_steps)
     max_stages = config.stage_cap()
-    acts = tuple(range(A)) if config.activity is None else (int(config.activity),)
-    if N < len(acts):
-        raise ValueError(f"{N} particles for {len(acts)} activities")
-    sizes = [N // len(acts) + (g < N % len(acts)) for g in range(len(acts))]
-    particle_act = jnp.asarray(np.concatenate([np.full(n, a) for a, n in zip(acts, sizes)]), jnp.int32)
-    # log prior(activity) - log q(activity): uniform prior over the activities
-    # searched, q = the share of particles given to each.
-    log_act_ratio = jnp.asarray(np.concatenate(
-        [np.full(n, np.log(1.0 / len(acts)) - np.log(n / N)) for n in sizes]))
-    step_scale = config.step_scale if config.step_scale is not None else 2.38 / np.sqrt(D)
-    s2 = float(config.init_scale) ** 2
     resample = resampling.SCHEMES[config.resampling]
 
-    root = model.root
-    root_X, root_act = (np.asarray(v) for v in model.root_training_latents())
-    counts = np.array([np.sum(root_act == a) for a in range(A)])
-    if np.any(counts[list(acts)] == 0):
-        raise ValueError("an activity searched has no training root latents")
-    n_max = counts.max()
-    X_by_act = np.zeros((A, n_max, root_X.shape[1]), root_X.dtype)
-    mask_by_act = np.zeros((A, n_max), bool)
-    for a in range(A):
-        rows = root_X[root_act == a]
-        X_by_act[a, :len(rows)], mask_by_act[a, :len(rows)] = rows, True
-    X_by_act, mask_by_act = jnp.asarray(X_by_act), jnp.asarray(mask_by_act)
-    counts = jnp.asarray(counts)
-
-    def continuous(trace):
-        """The trace's continuous entries, in order: the nodes, then extra parameters."""
-        return names + tuple(sorted(k for k in trace if k not in names and k != "activity"))
-
-    def flat(particles):
-        """(N, ...) particles -> (N, D) with every continuous entry, in ``continuous`` order."""
-        n = particles["activity"].shape[0]
-        return jnp.concatenate([particles[k].reshape(n, -1) for k in continuous(particles)], -1)
-
-    def unflat(v, template):
-        """(D,) -> a move shaped like the one-particle trace ``template`` (activity 0)."""
-        out, start = {}, 0
-        for k in continuous(template):
-            size = int(np.prod(jnp.shape(template[k])))
-            out[k] = v[start:start + size].reshape(jnp.shape(template[k]))
-            start += size
-        out["activity"] = jnp.zeros_like(template["activity"])
-        return out
-
-    # ------------------------------------------------------------ initial particles
-
-    def draw(key, a, extras):
-        """One ancestral draw with the root around a training root latent, extra
-        parameters from their reference; and log q."""
-        k_pick, k_root, k_nodes, k_extra = jax.random.split(key, 4)
-        i = jax.random.randint(k_pick, (), 0, counts[a])
-        x = X_by_act[a, i] + jnp.sqrt(s2) * jax.random.normal(k_root, X_by_act.shape[-1:])
-        d2 = jnp.sum((x - X_by_act[a]) ** 2, -1)
-        lq_root = jax.scipy.special.logsumexp(
-            jnp.where(mask_by_act[a], -0.5 * d2 / s2, -jnp.inf)) - jnp.log(counts[a]) \
-            - 0.5 * x.shape[0] * (LOG_2PI + jnp.log(s2))
-        trace, lq = {root: x, "activity": a}, lq_root
-        for n, k in zip(names[1:], jax.random.split(k_nodes, max(len(names) - 1, 1))):
-            mu, var = model.conditional(n, trace[model.parent(n)], a)
-            z = mu + jnp.sqrt(var) * jax.random.normal(k, mu.shape)
-            lq = lq - 0.5 * jnp.sum((z - mu) ** 2 / var + jnp.log(var) + LOG_2PI)
-            trace[n] = z
-        for (k, (start, sd)), kk in zip(extras.items(), jax.random.split(k_extra, max(len(extras), 1))):
-            o = start + sd * jax.random.normal(kk, jnp.shape(start))
-            lq = lq + _gauss_logpdf(o, start, sd)
-            trace[k] = o
-        return trace, lq
-
-    def init(rng_key, observation) -> SMCState:
-        extras = extra_parameters(model, observation)
-        log_prior, _ = tempering_fns(model, observation)
-        traces, lq = jax.vmap(lambda k, a: draw(k, a, extras))(jax.random.split(rng_key, N), particle_act)
-        logw = _finite(jax.vmap(log_prior)(traces) - lq + log_act_ratio)
-        lse = jax.scipy.special.logsumexp(logw)
-        w = jnp.exp(logw - lse)
-        return SMCState(traces, w, jnp.asarray(0.0), lse - jnp.log(N), jnp.asarray(0, jnp.int32),
-                        jnp.asarray(step_scale, w.dtype), observation)
-
-    # ------------------------------------------------------------ one stage
-
-    def proposal_factors(particles, w):
-        """Per activity, the Cholesky factor of the weighted particle covariance, (A, D, D)."""
-        x = flat(particles)
-        onehot = (particles["activity"][:, None] == jnp.arange(A)[None]).astype(x.dtype) * w[:, None]
+    def proposal_factors(particles, w, lay, A):
+        """Per component, the Cholesky factor of the weighted particle covariance, (A, D, D)."""
+        x = lay.flatten(particles["position"])
+        onehot = (particles["component"][:, None] == jnp.arange(A)[None]).astype(x.dtype) * w[:, None]
         tot = jnp.maximum(onehot.sum(0), 1e-30)  # (A,)
         mean = onehot.T @ x / tot[:, None]  # (A, D)
         xc = x[None] - mean[:, None]  # (A, N, D)
@@ -286,18 +205,17 @@ def make(model, config: SMCConfig | None = None, **options) -> Sampler:
         jitter = 1e-6 * jnp.trace(cov, axis1=1, axis2=2)[:, None, None] / d + 1e-10
         return jnp.linalg.cholesky(cov + jitter * jnp.eye(d))
 
-    def rw_step(rng_key, state, logdensity, factor):
-        def random_step(key, position):
-            eps = factor[position["activity"]] @ jax.random.normal(key, factor.shape[-1:], factor.dtype)
-            return unflat(eps, position)
+    def stage(rng_key, state: SMCState, target):
+        lay = Layout.of(jax.tree.map(lambda v: v[0], state.particles["position"]))
+        A = base.num_components(target)
+        log_prior, loglik = tempering_fns(target, state.observation)
 
-        return random_walk.build_additive_step()(rng_key, state, logdensity, random_step)
+        def rw_step(key, rw_state, logdensity, factor):
+            def random_step(k, particle):
+                eps = factor[particle["component"]] @ jax.random.normal(k, factor.shape[-1:], factor.dtype)
+                return {"position": lay.unflatten(eps), "component": jnp.zeros_like(particle["component"])}
 
-    def stage(rng_key, state: SMCState):
-        log_prior, raw = tempering_fns(model, state.observation)
-
-        def loglik(trace):
-            return _finite(raw(trace))
+            return random_walk.build_additive_step()(key, rw_state, logdensity, random_step)
 
         lam = state.tempering
         max_delta = 1.0 - lam
@@ -307,9 +225,9 @@ def make(model, config: SMCConfig | None = None, **options) -> Sampler:
         delta = jnp.where(state.stage >= max_stages - 1, max_delta, delta)
         kernel = tempered.build_kernel(log_prior, loglik, rw_step, random_walk.init, resample)
         ts = tempered.TemperedSMCState(state.particles, state.weights, lam)
-        params = {"factor": (state.step_scale * proposal_factors(state.particles, state.weights))[None]}
-        target = jnp.where(delta >= max_delta, 1.0, lam + delta)  # exactly 1 at the end
-        new, info = kernel(rng_key, ts, K, target, params)
+        params = {"factor": (state.step_scale * proposal_factors(state.particles, state.weights, lay, A))[None]}
+        target_lam = jnp.where(delta >= max_delta, 1.0, lam + delta)  # exactly 1 at the end
+        new, info = kernel(rng_key, ts, K, target_lam, params)
         log_z = state.log_evidence + info.log_likelihood_increment
         ess = 1.0 / jnp.sum(new.weights**2)
         acc = jnp.mean(info.update_info.acceptance_rate)
@@ -323,39 +241,94 @@ def make(model, config: SMCConfig | None = None, **options) -> Sampler:
         return state, SMCInfo(state.tempering, 1.0 / jnp.sum(state.weights**2), nan, state.step_scale,
                               state.log_evidence, jnp.asarray(False))
 
-    def step(rng_key, state: SMCState):
-        """One tempering stage (a no-op, ``active=False``, once λ = 1)."""
-        return jax.lax.cond(state.tempering < 1.0, lambda s: stage(rng_key, s), idle, state)
+    def kernel(rng_key, state: SMCState, target):
+        return jax.lax.cond(state.tempering < 1.0, lambda s: stage(rng_key, s, target), idle, state)
 
-    def run(rng_key, observation) -> Result:
-        k0, k1 = jax.random.split(rng_key)
-        state = init(k0, observation)
-        _, blank = jax.eval_shape(idle, state)
-        infos = jax.tree.map(lambda s: jnp.zeros((max_stages,) + s.shape, s.dtype), blank)
-        infos = infos._replace(acceptance=infos.acceptance + jnp.nan)
+    kernel.stage = stage
+    kernel.idle = idle
+    kernel.max_stages = max_stages
+    return kernel
 
-        def cond(carry):
-            s, _ = carry
-            return (s.tempering < 1.0) & (s.stage < max_stages)
 
-        def body(carry):
-            s, rows = carry
-            i = s.stage
-            s, info = stage(jax.random.fold_in(k1, i), s)
-            rows = jax.tree.map(lambda buf, v: buf.at[i].set(v), rows, info)
-            return s, rows
+def run(config: SMCConfig, target, rng_key, observation) -> base.Result:
+    """The whole tempering for one frame."""
+    kernel = build_kernel(config)
+    max_stages = kernel.max_stages
+    k0, k1 = jax.random.split(rng_key)
+    state = init(k0, target, observation, config)
+    _, blank = jax.eval_shape(kernel.idle, state)
+    infos = jax.tree.map(lambda s: jnp.zeros((max_stages,) + s.shape, s.dtype), blank)
+    infos = infos._replace(acceptance=infos.acceptance + jnp.nan)
 
-        state, infos = jax.lax.while_loop(cond, body, (state, infos))
-        poses = jax.vmap(model.decode)(state.particles)
-        evals = state.stage * N * (K + 3)
-        return Result(state.particles, state.weights, poses, expected_pose(poses, state.weights), infos,
-                      evals.astype(jnp.int32))
+    def cond(carry):
+        s, _ = carry
+        return (s.tempering < 1.0) & (s.stage < max_stages)
 
-    batched = jax.jit(jax.vmap(run))
+    def body(carry):
+        s, rows = carry
+        i = s.stage
+        s, info = kernel.stage(jax.random.fold_in(k1, i), s, target)
+        rows = jax.tree.map(lambda buf, v: buf.at[i].set(v), rows, info)
+        return s, rows
 
-    def run_frames(rng_keys, observations) -> Result:
+    state, infos = jax.lax.while_loop(cond, body, (state, infos))
+    positions, comps = state.particles["position"], state.particles["component"]
+    poses = base.decode_particles(target, positions, comps)
+    evals = state.stage * config.num_particles * (config.num_mcmc_steps + 3)
+    return base.Result(positions, state.weights, poses, base.expected_pose(poses, state.weights), infos,
+                       evals.astype(jnp.int32), comps)
+
+
+@partial(jax.jit, static_argnums=0)
+@base.counted("smc.run_frames")
+def _run_frames(config, target, rng_keys, observations):
+    target = base.resolve(target)
+    return jax.vmap(lambda k, o: run(config, target, k, o))(rng_keys, observations)
+
+
+@partial(jax.jit, static_argnums=0)
+def _run(config, target, rng_key, observation):
+    return run(config, base.resolve(target), rng_key, observation)
+
+
+@partial(jax.jit, static_argnums=0)
+def _init(config, target, rng_key, observation):
+    return init(rng_key, base.resolve(target), observation, config)
+
+
+@partial(jax.jit, static_argnums=0)
+def _step(config, target, rng_key, state):
+    return build_kernel(config)(rng_key, state, base.resolve(target))
+
+
+# ---------------------------------------------------------------- layer 3: the sampler
+
+
+def make(model, config: SMCConfig | None = None, **options) -> base.Sampler:
+    """Adaptive tempered SMC for the target ``model`` (see :class:`SMCConfig` for the options)."""
+    _blackjax()
+    config = config or SMCConfig(**options)
+    config.validate(base.num_components(model))
+    arg = base.as_argument(model)
+
+    def run_frames(rng_keys, observations) -> base.Result:
         """``run`` vmapped over frames.  ``rng_keys``: one key per frame, or a
         single key, split into one per frame."""
-        return batched(frame_keys(rng_keys, jax.tree.leaves(observations)[0].shape[0]), observations)
+        return _run_frames(config, arg, base.frame_keys(rng_keys, base.num_frames(observations)), observations)
 
-    return Sampler("smc", jax.jit(init), jax.jit(step), jax.jit(run), run_frames)
+    return base.Sampler(
+        "smc",
+        lambda rng_key, observation: _init(config, arg, rng_key, observation),
+        lambda rng_key, state: _step(config, arg, rng_key, state),
+        lambda rng_key, observation: _run(config, arg, rng_key, observation),
+        run_frames,
+    )
+
+
+def budget_options(model, *, particles=None, layers=None) -> dict:
+    """The APF's particles × layers evaluations: as many particles, and that budget."""
+    n = particles or SMCConfig.num_particles
+    return {"num_particles": int(n), "budget": int(n * (layers or 10))}
+
+
+make.budget_options = budget_options

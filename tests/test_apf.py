@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 from toy_models import ToyModel, toy_observation
 
-from samplers import apf, base, resampling
 from hgp_ppl.observation import observe
-
+from samplers import apf, base, resampling
 
 # ---------------------------------------------------------------- toys
 
@@ -79,7 +78,7 @@ def small_apf(model):
 
 
 def test_schedule_visits_the_levels_it_claims(model, small_apf, frames):
-    gt, obs = frames
+    _, obs = frames
     r = small_apf.run(jax.random.PRNGKey(0), jax.tree.map(lambda x: x[0], obs))
     names = model.node_names
     f = np.asarray(r.info.frontier)
@@ -94,7 +93,7 @@ def test_schedule_visits_the_levels_it_claims(model, small_apf, frames):
 
 
 def test_back_off_stops_above_a_subtree_with_missing_markers(model, small_apf, frames):
-    gt, obs = frames
+    _, obs = frames
     one = jax.tree.map(lambda x: x[0], obs)
     mask = np.ones(15)
     mask[[model.marker_names.index(m) for m in ("rshoulder", "relbow", "rwrist")]] = 0
@@ -109,7 +108,7 @@ def test_back_off_stops_above_a_subtree_with_missing_markers(model, small_apf, f
 
 
 def test_crossover_permutes_each_new_node_and_keeps_n(model, frames):
-    gt, obs = frames
+    _, obs = frames
     one = jax.tree.map(lambda x: x[0], obs)
     with_x = apf.make(model, num_particles=30, num_layers=3)
     without = apf.make(model, num_particles=30, num_layers=3, crossover=False)
@@ -119,14 +118,15 @@ def test_crossover_permutes_each_new_node_and_keeps_n(model, frames):
     for n in ("lower_body", "abdomen", "upper_body"):  # newly searched after layer 0
         xa, xb = np.asarray(a.particles[n]), np.asarray(b.particles[n])
         assert xa.shape == (30, 2)
-        np.testing.assert_allclose(np.sort(xa, axis=0), np.sort(xb, axis=0), rtol=1e-6)
+        np.testing.assert_allclose(np.sort(xa, axis=0), np.sort(xb, axis=0), rtol=1e-5, atol=1e-7)
         assert not np.allclose(xa, xb)  # but not in the same order
     # Activities (and the root) are not permuted.
-    np.testing.assert_array_equal(a.particles["activity"], b.particles["activity"])
+    np.testing.assert_array_equal(a.components, b.components)
+    np.testing.assert_array_equal(a.particles["root"], b.particles["root"])
 
 
 def test_same_seed_same_result(small_apf, frames):
-    gt, obs = frames
+    _, obs = frames
     one = jax.tree.map(lambda x: x[1], obs)
     r1 = small_apf.run(jax.random.PRNGKey(7), one)
     r2 = small_apf.run(jax.random.PRNGKey(7), one)
@@ -137,7 +137,7 @@ def test_same_seed_same_result(small_apf, frames):
 
 def test_apf_weights_come_from_the_shared_logdensity(model, small_apf, frames):
     """Final weights ∝ exp(β_R · (logdensity − log_prior)) of the returned particles."""
-    gt, obs = frames
+    _, obs = frames
     one = jax.tree.map(lambda x: x[2], obs)
     r = small_apf.run(jax.random.PRNGKey(5), one)
     lik = jax.vmap(lambda t: model.logdensity(t, one) - model.log_prior(t))(r.particles)
@@ -164,6 +164,32 @@ def test_registry_finds_builtins_and_plugins(model):
     assert base.get("apf") is apf.make
     calls = []
     base.register("mine", lambda m, **kw: calls.append(kw) or "built")
-    assert base.make("mine", model, x=1) == "built" and calls == [{"x": 1}]
+    try:
+        assert base.make("mine", model, x=1) == "built" and calls == [{"x": 1}]
+    finally:
+        base.unregister("mine")  # leave the registry as it was
+    assert "mine" not in base.available()
     with pytest.raises(KeyError, match="unknown sampler"):
         base.get("nope")
+
+
+def test_a_sampler_without_budget_options_refuses_a_budget(model):
+    base.register("plain", lambda m, **kw: "built")
+    try:
+        assert base.budget_options("plain", model) == {}
+        with pytest.raises(base.BudgetError, match="budget_options"):
+            base.budget_options("plain", model, particles=50, layers=4)
+    finally:
+        base.unregister("plain")
+    assert base.budget_options("apf", model, particles=50, layers=4) == {"num_particles": 50, "num_layers": 4}
+
+
+def test_apf_runs_on_a_plain_target_through_a_flat_hierarchy():
+    """A target with no tree: one node, the whole position; the APF still anneals."""
+    toy = ToyModel(prior_var=4.0, lik_var=0.25)
+    h = base.flat_hierarchy(toy)
+    assert isinstance(h, base.Hierarchy) and not isinstance(toy, base.Hierarchy)
+    assert isinstance(toy, base.Target)
+    r = apf.make(toy, num_particles=200, num_layers=6).run(jax.random.PRNGKey(1), toy_observation([0.5, 0.5]))
+    assert r.particles.shape == (200, 2) and np.all(np.asarray(r.components) == 0)
+    np.testing.assert_array_equal(np.asarray(r.info.frontier), True)

@@ -45,7 +45,7 @@ def test_train_writes_a_loadable_model(trained_run):
     model = HGPLVM.load(run.path)
     assert model.activities == ("86_07", "91_26")
     assert model.trained.poses.shape == (80, 50)
-    t = model.training_trace(3)
+    t, _ = model.training_position(3)
     assert model.decode(t).shape == (50,)
     assert np.all(np.isfinite(np.asarray(model.markers(model.decode(t)))))
     _, _, extra = load_model(run.path)

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from samplers import base
+
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "apf_vs_emcee.py"
 
 
@@ -20,9 +22,14 @@ def test_apf_vs_emcee_example(model, data_dir, tmp_path, capsys):
                               out=str(out), data_dir=str(data_dir))
     results = mod.main(args)
     text = capsys.readouterr().out
-    assert "apf" in text and "emcee" in text and "R-hat" in text
+    assert "apf" in text and "emcee" in text
+    assert text.count("R-hat") == len(model.activities) == 2  # one line per activity's ensemble
     assert out.is_file()
     apf, emcee = results["apf"][0], results["emcee"][0]
     assert int(apf.logdensity_evaluations) == 80
-    assert int(emcee.logdensity_evaluations) == 40 * (2 + 1) * 2  # walkers × (steps + 1) × activities, floored at 2 steps
+    # each sampler spends the budget as its budget_options say: emcee 2·D + 4 walkers, floored at 2 steps
+    assert base.budget_options("emcee", model, particles=20, layers=4) == {"num_walkers": 40, "num_steps": 2}
+    assert int(emcee.logdensity_evaluations) == 40 * (2 + 1) * 2  # walkers × (steps + 1) × activities
+    assert np.asarray(emcee.components).tolist() == [0] * 40 + [1] * 40
+    assert set(np.unique(np.asarray(apf.components))) <= {0, 1} and apf.components.shape == (20,)
     assert np.isclose(float(apf.weights.sum()), 1.0, atol=1e-5)

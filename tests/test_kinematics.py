@@ -153,9 +153,7 @@ def test_pose_round_trips_through_channels(walk35):
 
 
 def test_markers_moved_by_each_leaf(skel35):
-    from hgp_ppl.pose import markers_moved_by
-
-    from hgp_ppl.pose import LEAF_BONES
+    from hgp_ppl.pose import LEAF_BONES, markers_moved_by
 
     moved = markers_moved_by(LEAF_BONES, skel35)
     assert set(moved["right_arm"]) == {"rshoulder", "relbow", "rwrist"}

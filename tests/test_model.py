@@ -41,8 +41,8 @@ def test_structure_matches_fig1(model):
 
 def test_conditionals_are_gaussians_from_the_trained_gp(model, trained):
     # At a training root latent, the child mean is close to that frame's child latent.
-    tr = model.training_trace(5)
-    mu, var = model.conditional("lower_body", tr["root"], tr["activity"])
+    tr, a = model.training_position(5)
+    mu, var = model.conditional("lower_body", tr["root"], a)
     assert mu.shape == (2,) and np.all(np.asarray(var) > 0)
     np.testing.assert_allclose(mu, trained.latents["lower_body"][5], atol=0.15)
     mu, var = model.pose_conditional("left_leg", tr["left_leg"])
@@ -53,7 +53,7 @@ def test_ancestral_samples_look_like_their_activity(model):
     truth = model.training_markers()
     keys = jax.random.split(jax.random.PRNGKey(0), 200)
     for a in (0, 1):
-        traces = jax.jit(jax.vmap(lambda k: model.sample(k, a)))(keys)
+        traces = jax.jit(jax.vmap(lambda k, a=a: model.sample(k, a)))(keys)
         sm = jax.vmap(lambda t: model.markers(model.decode(t)))(traces)
         d = np.asarray(marker_error_mm(sm[:, None], truth[None]))  # (200, 80)
         nearest = d.argmin(1)
@@ -63,8 +63,8 @@ def test_ancestral_samples_look_like_their_activity(model):
 
 
 def test_sampling_below_a_node_keeps_the_rest(model):
-    t = model.training_trace(3)
-    s = model.sample(jax.random.PRNGKey(1), from_node="upper_body", trace=t)
+    t, a = model.training_position(3)
+    s = model.sample(jax.random.PRNGKey(1), a, from_node="upper_body", position=t)
     for n in ("root", "lower_body", "abdomen", "left_leg", "right_leg", "upper_body"):
         np.testing.assert_array_equal(s[n], t[n])
     assert not np.allclose(s["left_arm"], t["left_arm"])
@@ -73,8 +73,7 @@ def test_sampling_below_a_node_keeps_the_rest(model):
 def test_logdensity_finite_for_random_traces_and_compiles_once(model):
     traces = jax.vmap(lambda k: model.sample(k, 1))(jax.random.split(jax.random.PRNGKey(2), 64))
     traces = jax.tree.map(lambda x: x, traces)
-    traces = {k: (v + 0.5 * jax.random.normal(jax.random.PRNGKey(3), v.shape) if k != "activity" else v)
-              for k, v in traces.items()}
+    traces = {k: v + 0.5 * jax.random.normal(jax.random.PRNGKey(3), v.shape) for k, v in traces.items()}
     obs = observe(model.training_markers()[0])
     count = {"n": 0}
 
@@ -84,7 +83,7 @@ def test_logdensity_finite_for_random_traces_and_compiles_once(model):
 
     fj = jax.jit(jax.vmap(f, in_axes=(0, None)))
     v1 = np.asarray(fj(traces, obs))
-    v2 = np.asarray(fj(jax.tree.map(lambda x: x * 1.0 if x.dtype != jnp.int32 else x, traces),
+    v2 = np.asarray(fj(jax.tree.map(lambda x: x * 1.0, traces),
                        observe(model.training_markers()[7])))
     assert np.all(np.isfinite(v1)) and np.all(np.isfinite(v2))
     assert count["n"] == 1
@@ -92,7 +91,7 @@ def test_logdensity_finite_for_random_traces_and_compiles_once(model):
     assert one == pytest.approx(float(v1[0]), rel=1e-4, abs=1e-2)
     # logdensity is exactly log_prior + likelihood of the decoded markers.
     t0 = jax.tree.map(lambda x: x[0], traces)
-    parts = model.log_prior(t0) + model.log_likelihood(model.markers(model.decode(t0)), obs)
+    parts = model.log_prior(t0) + model.observation_model.log_likelihood(model.markers(model.decode(t0)), obs)
     assert float(parts) == pytest.approx(one, rel=1e-5)
 
 
@@ -105,16 +104,23 @@ def test_observation_models_closed_form():
     trunc = Markers3D(sigma_mm=1.0, truncate_mm=30.0)
     assert float(trunc.log_likelihood(m, observe(z))) == pytest.approx(-0.5 * 900)
     cam = Orthographic2D(sigma_mm=1.0, scale=2.0)
-    img = cam.render(m, {"pelvis_offset": 5.0})
-    np.testing.assert_allclose(img[0], [2 * 45.0, 200.0])
-    assert float(cam.log_likelihood(m, observe(img), {"pelvis_offset": 5.0})) == 0.0
+    img = cam.render(m)  # no position: the pelvis where the markers put it
+    np.testing.assert_allclose(img[0], [2 * 40.0, 200.0])
+    # The offset is relative to the anchor, the observed pelvis (u = 80 / scale = 40 mm):
+    # hypothesis pelvis at 40 + 5 = 45 mm, rendered at 2 · (40 + 45).
+    obs = observe(img)
+    np.testing.assert_allclose(cam.render(m, {"pelvis_offset": 5.0}, obs)[0], [2 * 85.0, 200.0])
+    zero_root = m.at[:, 2].set(0.0)  # markers with zero root: the anchor puts the pelvis back
+    assert float(cam.log_likelihood(zero_root, obs, {"pelvis_offset": 0.0})) == pytest.approx(
+        -0.5 * np.sum((2 * 40.0 * (np.arange(15) != 0)) ** 2))
+    assert float(cam.log_prior({"pelvis_offset": 0.0})) == pytest.approx(-0.5 * np.log(2 * np.pi) - np.log(50.0))
 
 
 def test_save_and_load_round_trip(model, tmp_path):
     path = tmp_path / "m.npz"
     model.save(path)
     back = HGPLVM.load(path)
-    t = model.training_trace(11)
+    t, _ = model.training_position(11)
     np.testing.assert_allclose(back.decode(t), model.decode(t), rtol=1e-6)
     assert back.activities == model.activities
     with open(path, "rb") as fh:

@@ -1,10 +1,12 @@
-"""Small models that speak the sampler protocol, with known posteriors.
+"""Small targets with known posteriors: they implement the target interface
+(``samplers.base.Target``) alone, no tree and no conditionals.
 
-A toy has one root node with a 2-D latent and nothing below it: the "pose"
-is the latent itself and its one "marker" is that point.  The prior is a wide
-Gaussian N(0, prior_var I); the likelihood is Gaussian N(obs | x, lik_var I)
-or, for the bimodal toy, a two-component mixture.  The posterior of the
-Gaussian toy is Gaussian with closed-form mean and covariance.
+A toy's position is a point x in 2-D and its "pose" is that point.  The prior
+is a wide Gaussian N(0, prior_var I); the likelihood is Gaussian
+N(obs | x, lik_var I) or, for the bimodal toy, a two-component mixture.  The
+posterior of the Gaussian toy is Gaussian with closed-form mean and
+covariance.  :class:`TwoRootToy` is a mixture target with two components
+whose priors sit left and right of the origin.
 """
 
 from __future__ import annotations
@@ -22,76 +24,63 @@ class ToyObservation(NamedTuple):
 
 
 class ToyModel:
-    node_names = ("root",)
-    root = "root"
-    leaves = ("root",)
-    levels = (("root",),)
-    activities = ("toy",)
-    markers_of = {"root": (0,)}
+    """The Gaussian (or, with ``modes``, bimodal) toy target."""
 
-    def __init__(self, prior_var=4.0, lik_var=0.25, modes=None):
+    def __init__(self, prior_var=4.0, lik_var=0.25, modes=None, centre=(0.0, 0.0)):
         self.prior_var, self.lik_var = float(prior_var), float(lik_var)
         self.modes = None if modes is None else jnp.asarray(modes, dtype=jnp.float32)
-        g = np.linspace(-4, 4, 9)
-        self._grid = jnp.asarray(np.stack(np.meshgrid(g, g), -1).reshape(-1, 2), jnp.float32)
+        self.centre = jnp.asarray(centre, jnp.float32)
 
-    def parent(self, node):
-        return None
+    def sample_prior(self, rng_key):
+        return self.centre + jnp.sqrt(self.prior_var) * jax.random.normal(rng_key, (2,))
 
-    def children(self, node):
-        return ()
+    def log_prior(self, x):
+        return -0.5 * jnp.sum((x - self.centre) ** 2) / self.prior_var - jnp.log(2 * jnp.pi * self.prior_var)
 
-    def latent_dim(self, node):
-        return 2
-
-    def root_training_latents(self):
-        return self._grid, jnp.zeros(self._grid.shape[0], jnp.int32)
-
-    def training_trace(self, i):
-        return {"root": self._grid[i], "activity": jnp.asarray(0, jnp.int32)}
-
-    def conditional(self, node, parent_latent, activity=0):
-        raise ValueError("the toy's root has no parent")
-
-    def descend(self, trace, frontier=None):
-        return dict(trace)
-
-    def decode(self, trace):
-        return trace["root"]
-
-    def markers(self, pose):
-        return pose[None, :]
-
-    def log_prior(self, trace):
-        x = trace["root"]
-        return -0.5 * jnp.sum(x**2) / self.prior_var - jnp.log(2 * jnp.pi * self.prior_var)
-
-    def log_likelihood(self, marker_positions, observation, trace=None):
-        x = marker_positions[0]
+    def log_likelihood(self, x, observation):
         if self.modes is None:
             return -0.5 * jnp.sum((x - observation.points[0]) ** 2) / self.lik_var
         d2 = jnp.sum((x[None] - self.modes) ** 2, -1)
         return jax.scipy.special.logsumexp(-0.5 * d2 / self.lik_var) - jnp.log(self.modes.shape[0])
 
-    def logdensity(self, trace, observation):
-        return self.log_prior(trace) + self.log_likelihood(self.markers(self.decode(trace)), observation, trace)
+    def decode(self, x):
+        return x
+
+    def logdensity(self, x, observation):
+        return self.log_prior(x) + self.log_likelihood(x, observation)
 
     def posterior_moments(self, obs_point):
         """Closed-form posterior mean and covariance of the Gaussian toy."""
         precision = 1 / self.prior_var + 1 / self.lik_var
-        return np.asarray(obs_point) / self.lik_var / precision, np.eye(2) / precision
+        mean = (np.asarray(obs_point) / self.lik_var + np.asarray(self.centre) / self.prior_var) / precision
+        return mean, np.eye(2) / precision
 
 
-class TwoRootToy(ToyModel):
-    """The Gaussian toy with two "activities": the grid's first 40 rows tagged 0, the rest 1."""
+class TwoRootToy:
+    """A two-component mixture target: the Gaussian toy with its prior centred
+    at (−2, 0) (component 0) or (+2, 0) (component 1)."""
 
-    activities = ("left", "right")
+    num_components = 2
 
-    def root_training_latents(self):
-        return self._grid, (jnp.arange(self._grid.shape[0]) >= 40).astype(jnp.int32)
+    def __init__(self, prior_var=1.0, lik_var=0.25):
+        self._parts = (ToyModel(prior_var, lik_var, centre=(-2.0, 0.0)),
+                       ToyModel(prior_var, lik_var, centre=(2.0, 0.0)))
 
-    def training_trace(self, i):
-        return {"root": self._grid[i], "activity": jnp.asarray(int(i >= 40), jnp.int32)}
+    def component(self, index):
+        if isinstance(index, int):
+            return self._parts[index]
+        return _Switch(self._parts, index)
+
+
+class _Switch:
+    """Component ``index`` (traced) of a list of toys that differ only in their prior centre."""
+
+    def __init__(self, parts, index):
+        self.part = ToyModel(parts[0].prior_var, parts[0].lik_var,
+                             centre=jnp.stack([p.centre for p in parts])[index])
+
+    def __getattr__(self, name):
+        return getattr(self.part, name)
 
 
 def toy_observation(point):
