@@ -23,7 +23,7 @@ import numpy as np
 
 
 def stages(data_dir):
-    from hgp_ppl.reproduce import novel_pose
+    from hgp_ppl.experiments import novel_pose
 
     with tempfile.TemporaryDirectory() as cache:
         old = os.environ.get("HGP_PPL_CACHE_DIR")
@@ -75,7 +75,7 @@ def apf_vs_emcee(model, trial):
 
 def main(args):
     from hgp_ppl.data import load_trial, parse_trial_spec
-    from hgp_ppl.reproduce import NOVEL_POSE, trained_models
+    from hgp_ppl.experiments.protocol import NOVEL_POSE, trained_models
 
     stages(args.data_dir)
     hg, _, trials, _ = trained_models(NOVEL_POSE, data_dir=args.data_dir, progress=False)

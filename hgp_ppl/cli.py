@@ -6,7 +6,7 @@ add a subcommand, write those two functions (here or in their own module) and
 add the row; shared options and error handling live in :mod:`hgp_ppl.cli_util`.
 
 ``hgp-ppl markers --asf 35.asf --amc 35_01.amc --frames 1:20:4``
-    The 15 SPEC markers (mm) of each frame, as recorded (root translation and
+    The 15 markers (mm) of each frame, as recorded (root translation and
     rotation included), as JSON or CSV.
 
 Bad input exits with status 2 and one line on stderr; see :mod:`hgp_ppl.cli_util`.
@@ -129,6 +129,7 @@ def configure_train(p: argparse.ArgumentParser) -> None:
 
 
 def run_train(args: argparse.Namespace) -> int:
+    from .experiments.protocol import trial_spec
     from .model import HGPLVM
     from .training import FitConfig, fit
 
@@ -140,7 +141,7 @@ def run_train(args: argparse.Namespace) -> int:
                   progress=not args.quiet)
     model = HGPLVM(trained, skeleton)
     err = np.asarray(model.reconstruction_error_mm())
-    specs = [f"{t}:{r.start}:{r.stop}:{r.step}" if r is not None else t for t, r in args.train]
+    specs = [trial_spec(spec).text for spec in args.train]
     model.save(args.out, extra={"train": specs})
     print(f"trained on {', '.join(specs)} ({trained.poses.shape[0]} frames, {len(trials)} roots)")
     print(f"final objective: {trained.objective[-1]:.6g} after {len(trained.objective) - 1} iterations"
@@ -157,11 +158,14 @@ def configure_estimate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, metavar="MODEL", help="a model file from 'hgp-ppl train'")
     p.add_argument("--test", required=True, type=trial_spec_arg, metavar="TRIAL:START:STOP:STEP",
                    help="the frames to estimate, each independently")
-    p.add_argument("--skeleton", default="35", metavar="ASF|SUBJECT",
-                   help="render the test trial on this skeleton (default 35)")
+    p.add_argument("--skeleton", metavar="ASF|SUBJECT",
+                   help="render the test trial on this skeleton instead: an .asf path or a CMU subject id "
+                   "(default: the model's own, saved in the model file)")
     p.add_argument("--sampler", default="apf", help="a registered sampler: apf (default), emcee, smc, ...")
-    p.add_argument("--particles", type=int, default=100, help="particles (default 100)")
-    p.add_argument("--layers", type=int, default=10, help="annealing layers (default 10)")
+    p.add_argument("--particles", type=int, metavar="N",
+                   help="APF particles (default 100); other samplers spend the same budget of "
+                   "particles × layers log-density evaluations per frame their own way")
+    p.add_argument("--layers", type=int, metavar="R", help="APF annealing layers (default 10); see --particles")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--observation", choices=("3d", "2d"), default="3d",
                    help="3d markers, or their orthographic (z, y) image (default 3d)")
@@ -178,14 +182,20 @@ def run_estimate(args: argparse.Namespace) -> int:
     from .model import HGPLVM
 
     prog = f"{PROG} estimate"
-    if args.particles < 2 or args.layers < 1:
+    if (args.particles is not None and args.particles < 2) or (args.layers is not None and args.layers < 1):
         raise UsageError("--particles must be at least 2 and --layers at least 1", prog=prog)
     if args.sampler not in base.available():
         raise UsageError(f"unknown sampler {args.sampler!r}; available: {', '.join(base.available())}", prog=prog)
+    budget_given = args.particles is not None or args.layers is not None
+    if budget_given and getattr(base.get(args.sampler), "budget_options", None) is None:
+        raise UsageError(f"sampler {args.sampler!r} does not say how to spend --particles/--layers (its factory "
+                         "has no budget_options); run it without them", prog=prog)
     missing = [m for m in args.missing.split(",") if m]
     parse_missing(missing)  # bad names fail before any work
     model = HGPLVM.load(args.model)
-    trial = load_trial_spec(args.test, skeleton=args.skeleton, data_dir=args.data_dir)
+    # The hypotheses are rendered on the model's skeleton; the truth should be too, unless asked otherwise.
+    skeleton = model.skeleton if args.skeleton is None else args.skeleton
+    trial = load_trial_spec(args.test, skeleton=skeleton, data_dir=args.data_dir)
     result = estimate(model, trial, sampler=args.sampler, particles=args.particles, layers=args.layers,
                       seed=args.seed, observation=args.observation, missing=missing,
                       progress=not args.quiet)
@@ -210,7 +220,9 @@ def run_estimate(args: argparse.Namespace) -> int:
 
 
 def configure_reproduce(p: argparse.ArgumentParser) -> None:
-    p.add_argument("experiment", choices=("novel-pose", "combined-pose", "occlusion"),
+    from .experiments import EXPERIMENTS
+
+    p.add_argument("experiment", choices=tuple(EXPERIMENTS),
                    help="novel-pose: §5.1, novel poses from 3D mocap; combined-pose: §5.2, walking whilst "
                    "waving from 9 points in 2D; occlusion: §5.3, occluded right arm and lost knee in 2D")
     p.add_argument("--test", type=trial_spec_arg, metavar="TRIAL:START:STOP:STEP",
@@ -226,20 +238,13 @@ def configure_reproduce(p: argparse.ArgumentParser) -> None:
 
 
 def run_reproduce(args: argparse.Namespace) -> int:
-    from .monocular import combined_pose, occlusion
-    from .reproduce import format_table, novel_pose
+    from .experiments import EXPERIMENTS, format_table
 
     prog = f"{PROG} reproduce"
     if args.seeds < 1 or args.particles < 2 or args.layers < 1:
         raise UsageError("--seeds must be >= 1, --particles >= 2, --layers >= 1", prog=prog)
-    test = None
-    if args.test is not None:
-        name, frames = args.test
-        test = name if frames is None else f"{name}:{frames.start}:{frames.stop}:{frames.step}"
-    experiment, title = {"novel-pose": (novel_pose, "§5.1 novel poses from 3D mocap"),
-                         "combined-pose": (combined_pose, "§5.2 walking whilst waving, 9 points in 2D"),
-                         "occlusion": (occlusion, "§5.3 occluded right arm, lost knee, in 2D")}[args.experiment]
-    result = experiment(data_dir=args.data_dir, test=test, seeds=args.seeds, particles=args.particles,
+    experiment, title = EXPERIMENTS[args.experiment]
+    result = experiment(data_dir=args.data_dir, test=args.test, seeds=args.seeds, particles=args.particles,
                         layers=args.layers, plots_dir=args.plots, progress=not args.quiet,
                         use_cache=not args.no_cache)
     print(f"{title}: train {', '.join(result['protocol']['train'])}; test {result['protocol']['test']}")

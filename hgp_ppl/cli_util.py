@@ -102,7 +102,7 @@ def _typed(parse: Callable[[str], object]) -> Callable[[str], object]:
 #: ``--frames START:STOP[:STEP]`` -> ``range`` of AMC frame numbers.
 frames_arg = _typed(parse_frames)
 
-#: ``TRIAL[:START:STOP[:STEP]]`` -> ``(trial, range | None)``, as in SPEC.md.
+#: ``TRIAL[:START:STOP[:STEP]]`` -> ``(trial, range | None)`` (docs/skeletons.md).
 trial_spec_arg = _typed(parse_trial_spec)
 
 

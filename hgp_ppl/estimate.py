@@ -1,10 +1,11 @@
 """Pose estimation on a test trial with any registered sampler, and its errors.
 
-:func:`estimate` renders the test frames' 15 markers (zero root: distances do
-not depend on it), builds the observation of each frame (3D markers, or their
-orthographic 2D image), runs the sampler over all frames (batched, in chunks
-so a progress bar can move) and scores every frame with the optimistic,
-weighted and expected-pose errors of SPEC.md.
+:func:`estimate` takes the observations of the test frames from
+:func:`hgp_ppl.synthesis.synthesise` (3D markers, or their orthographic 2D
+image, with seeded noise and per-frame masks), runs the sampler over all
+frames (batched, in chunks so a progress bar can move) and scores every frame
+with the optimistic, weighted and expected-pose errors (docs/reproduce-novel-pose.md), per body
+part, and (2D) the reprojection error over the observed markers.
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from .data import Trial
 from .errors import DataError
 from .kinematics import MARKER_NAMES
 from .metrics import BODY_PARTS, three_errors_mm
-from .observation import Markers3D, Orthographic2D, observe
+from .observation import Markers3D, Orthographic2D
+from .synthesis import synthesise
 
 #: Chunk of frames per batched sampler call (one compilation, a moving progress bar).
 CHUNK = 16
@@ -40,9 +42,11 @@ class Estimate:
     weights: np.ndarray = field(repr=False)  # (F, N)
     expected_pose: np.ndarray = field(repr=False)  # (F, 50)
     truth_markers: np.ndarray = field(repr=False)  # (F, 15, 3)
-    particles: dict = field(repr=False, default_factory=dict)  # trace PyTree (F, N, ...)
+    particles: dict = field(repr=False, default_factory=dict)  # position PyTree (F, N, ...)
+    components: np.ndarray | None = field(repr=False, default=None)  # (F, N) each particle's activity
     parts: dict = field(default_factory=dict)  # body part -> {error name: (F,)}, 3D
     reprojection: dict = field(default_factory=dict)  # 2D: {error name: (F,)} over observed markers
+    image_offset: np.ndarray | None = field(repr=False, default=None)  # 2D: (F,) expected pelvis position (mm)
     observed_points: np.ndarray | None = field(repr=False, default=None)  # (F, 15, d) as observed (noisy)
     image_truth: np.ndarray | None = field(repr=False, default=None)  # (F, 15, d) noiseless
     mask: np.ndarray | None = field(repr=False, default=None)  # (F, 15)
@@ -92,33 +96,53 @@ def observation_model(kind, *, sigma_mm: float | None = None, truncate_mm: float
     raise DataError(f"observation {kind!r}: expected 3d or 2d")
 
 
-def sampler_options(name: str, model, *, particles: int, layers: int) -> dict:
-    """Options giving each sampler the same log-density budget (particles × layers)."""
-    if name == "apf":
-        return {"num_particles": particles, "num_layers": layers}
-    budget = particles * layers
-    if name == "emcee":
-        dim = sum(model.latent_dim(n) for n in model.node_names)
-        walkers = 2 * dim + 4  # emcee needs more than twice the dimension (+1 for a 2D pelvis offset)
-        steps = max(2, budget // (walkers * len(model.activities)))
-        return {"num_walkers": walkers, "num_steps": steps}
-    if name == "smc":
-        return {"num_particles": particles, "budget": budget}
-    return {}
-
-
-def prepare(model, sampler: str = "apf", *, particles: int = 100, layers: int = 10, observation: str = "3d",
-            options: dict | None = None):
+def prepare(model, sampler: str = "apf", *, particles: int | None = None, layers: int | None = None,
+            observation: str = "3d", options: dict | None = None):
     """The model with the observation model bound, and the sampler built for it.
 
-    Building (and so compiling) is the expensive part: pass the pair to
-    :func:`estimate` as ``prepared`` to reuse it across seeds."""
+    ``particles`` × ``layers`` is the budget of log-density evaluations per
+    frame (None: 100 and 10, or the sampler's own defaults); each sampler
+    translates it into its own options (``budget_options`` of its factory; a
+    sampler without one refuses an explicit budget).  ``options`` are passed
+    to the sampler on top.  Building (and so compiling) is the expensive part:
+    pass the pair to :func:`estimate` as ``prepared`` to reuse it across seeds."""
     from samplers import base
 
     model = model.with_observation_model(observation_model(observation))
-    opts = sampler_options(sampler, model, particles=particles, layers=layers)
+    try:
+        opts = base.budget_options(sampler, model, particles=particles, layers=layers)
+    except base.BudgetError as err:
+        raise DataError(str(err)) from None
     opts.update(options or {})
     return model, base.make(sampler, model, **opts)
+
+
+def _search(s, keys, obs, progress: bool):
+    """Run sampler ``s`` on every frame (keys and observations batched over
+    frames), in chunks of one padded shape so it compiles once and a progress
+    bar can move; ``(result, search seconds, compile seconds)``."""
+    from tqdm.auto import tqdm
+
+    n = len(keys)
+    size = max(1, min(CHUNK, -(-n // 2)))  # at least two chunks, so compilation can be told apart
+    chunks = [np.arange(lo, min(lo + size, n)) for lo in range(0, n, size)]
+    padded = [np.concatenate([i, np.full(size - len(i), i[-1])]) for i in chunks]  # one shape, one compile
+    # The first chunk pays for compilation: its excess over the other chunks'
+    # median is reported as compilation, the rest as search.
+    chunk_seconds, results = [], []
+    bar = tqdm(total=n, desc=f"{s.name} search", unit="frame", disable=not progress)
+    for idx, pad in zip(chunks, padded):
+        start = time.perf_counter()
+        r = jax.block_until_ready(s.run_frames(keys[pad], jax.tree.map(lambda x, p=pad: x[p], obs)))
+        chunk_seconds.append(time.perf_counter() - start)
+        keep = len(idx)
+        results.append(jax.tree.map(lambda x, k=keep: np.asarray(x)[:k], r))
+        bar.update(len(idx))
+    bar.close()
+    typical = float(np.median(chunk_seconds[1:])) if len(chunk_seconds) > 1 else 0.0
+    compile_seconds = max(0.0, chunk_seconds[0] - typical)
+    seconds = float(np.sum(chunk_seconds)) - compile_seconds
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *results), seconds, compile_seconds
 
 
 def estimate(
@@ -126,8 +150,8 @@ def estimate(
     trial: Trial,
     *,
     sampler: str = "apf",
-    particles: int = 100,
-    layers: int = 10,
+    particles: int | None = None,
+    layers: int | None = None,
     seed: int = 0,
     observation: str = "3d",
     missing=(),
@@ -142,57 +166,27 @@ def estimate(
     ``missing``: marker names left out of every frame; ``masks`` (F, 15): a
     per-frame observation mask instead.  ``noise_mm``: sd of Gaussian noise
     added to the observed points (seeded; default 0 for 3D, 10 mm for 2D).
-    2D observations are the orthographic (z, y) image of the test markers with
-    zero root rotation and the root's true translation along z; hypotheses are
-    rendered with zero root and the particle's pelvis offset.
+    The observations are made by :func:`hgp_ppl.synthesis.synthesise`: 2D ones
+    are the orthographic (z, y) image of the test markers with zero root
+    rotation and the root's true translation along z; hypotheses are rendered
+    with zero root and the particle's pelvis offset.  ``seed`` gives both the
+    noise and the sampler's per-frame keys.
     ``prepared``: a ``(model, sampler)`` pair from :func:`prepare` (then
     ``sampler``, ``particles``, ``layers``, ``observation`` and ``options`` are
     taken as given to it)."""
-    from tqdm.auto import tqdm
-
     if prepared is None:
         prepared = prepare(model, sampler, particles=particles, layers=layers, observation=observation,
                            options=options)
     model, s = prepared
     sampler = s.name
     obs_model = model.observation_model
-    truth = np.asarray(jax.vmap(model.markers)(jnp.asarray(trial.poses, jnp.float32)))
-    n = truth.shape[0]
     if masks is None:
-        masks = np.tile(parse_missing(missing), (n, 1))
-    masks = np.asarray(masks, dtype=np.float32)
-    if masks.shape != (n, len(MARKER_NAMES)):
-        raise DataError(f"masks: expected shape ({n}, {len(MARKER_NAMES)}), got {masks.shape}")
-    two_d = obs_model.dims == 2
-    shifted = truth.copy()
-    if two_d:  # the subject moves along z by its true root translation
-        tz = trial.skeleton.root_order.index("tz")
-        shifted[..., 2] += (trial.root[:, tz] * trial.skeleton.mm_per_unit)[:, None]
-    image = np.asarray(jax.vmap(lambda m: obs_model.render(m))(jnp.asarray(shifted)))
-    noise_mm = (10.0 if two_d else 0.0) if noise_mm is None else float(noise_mm)
+        masks = np.tile(parse_missing(missing), (len(trial), 1))
     key, noise_key = jax.random.split(jax.random.PRNGKey(seed))
-    points = image + noise_mm * np.asarray(jax.random.normal(noise_key, image.shape))
-    obs = jax.vmap(observe)(jnp.asarray(points, jnp.float32), jnp.asarray(masks))
-    keys = jax.random.split(key, n)
-    size = max(1, min(CHUNK, -(-n // 2)))  # at least two chunks, so compilation can be told apart
-    chunks = [np.arange(lo, min(lo + size, n)) for lo in range(0, n, size)]
-    padded = [np.concatenate([i, np.full(size - len(i), i[-1])]) for i in chunks]  # one shape, one compile
-    # The first chunk pays for compilation: its excess over the other chunks'
-    # median is reported as compilation, the rest as search.
-    chunk_seconds, results = [], []
-    bar = tqdm(total=n, desc=f"{sampler} search", unit="frame", disable=not progress)
-    for idx, pad in zip(chunks, padded):
-        start = time.perf_counter()
-        r = jax.block_until_ready(s.run_frames(keys[pad], jax.tree.map(lambda x, p=pad: x[p], obs)))
-        chunk_seconds.append(time.perf_counter() - start)
-        keep = len(idx)
-        results.append(jax.tree.map(lambda x, k=keep: np.asarray(x)[:k], r))
-        bar.update(len(idx))
-    bar.close()
-    typical = float(np.median(chunk_seconds[1:])) if len(chunk_seconds) > 1 else 0.0
-    compile_seconds = max(0.0, chunk_seconds[0] - typical)
-    seconds = float(np.sum(chunk_seconds)) - compile_seconds
-    res = jax.tree.map(lambda *xs: np.concatenate(xs), *results)
+    syn = synthesise(model, trial, observation_model=obs_model, masks=masks, noise_mm=noise_mm, key=noise_key)
+    truth, image, masks = syn.truth_markers, syn.image, syn.masks
+    two_d = obs_model.dims == 2
+    res, seconds, compile_seconds = _search(s, jax.random.split(key, len(truth)), syn.observations, progress)
     pm = np.asarray(jax.vmap(jax.vmap(model.markers))(jnp.asarray(res.poses)))
     em = np.asarray(jax.vmap(model.markers)(jnp.asarray(res.expected_pose)))
     w = res.weights / res.weights.sum(1, keepdims=True)
@@ -202,13 +196,20 @@ def estimate(
     for part, members in BODY_PARTS.items():
         idx = np.asarray([MARKER_NAMES.index(m) for m in members])
         parts[part] = dict(zip(names, three_errors_mm(pm[:, :, idx], w, em[:, idx], truth[:, idx])))
-    reprojection = {}
+    reprojection, image_offset = {}, None
     if two_d:
-        extras = {k: v for k, v in res.particles.items() if k == "pelvis_offset"}
-        proj = np.asarray(jax.vmap(jax.vmap(obs_model.render))(jnp.asarray(pm), extras))
-        mean_extra = {k: (w * v).sum(1) for k, v in extras.items()}
-        eproj = np.asarray(jax.vmap(obs_model.render)(jnp.asarray(em), mean_extra))
+        # Hypotheses are rendered with their free parameters (the pelvis
+        # offset, relative to the observation's anchor); the expected pose
+        # with the weighted mean of them.
+        free = {k: jnp.asarray(res.particles[k]) for k in obs_model.free_parameters}
+        obs = syn.observations
+        render = jax.vmap(jax.vmap(obs_model.render, in_axes=(0, 0, None)))
+        proj = np.asarray(render(jnp.asarray(pm), free, obs))
+        mean_free = {k: jnp.sum(jnp.asarray(w) * v, 1) for k, v in free.items()}
+        eproj = np.asarray(jax.vmap(obs_model.render)(jnp.asarray(em), mean_free, obs))
         reprojection = dict(zip(names, three_errors_mm(proj, w, eproj, image, masks)))
+        if hasattr(obs_model, "offset"):
+            image_offset = np.asarray(jax.vmap(obs_model.offset)(mean_free, obs))
     return Estimate(
         sampler=sampler,
         frames=[int(f) for f in trial.frame_numbers],
@@ -223,9 +224,11 @@ def estimate(
         expected_pose=res.expected_pose,
         truth_markers=truth,
         particles=res.particles,
+        components=res.components,
         parts=parts,
         reprojection=reprojection,
-        observed_points=points,
+        image_offset=image_offset,
+        observed_points=syn.points,
         image_truth=image,
         mask=masks,
     )

@@ -1,4 +1,4 @@
-"""The 50-D pose vector of SPEC.md and its conversion to and from AMC frames.
+"""The 50-D pose vector (docs/skeletons.md) and its conversion to and from AMC frames.
 
 The pose vector holds every AMC rotation channel except the root's six and the
 finger and thumb channels, grouped by the leaf of the hierarchy that owns them,

@@ -40,3 +40,41 @@ def test_estimate_missing_markers_and_bad_input(model_file, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert rc == 2 and len(err) == 1, argv
     assert cli.main(["estimate", "--model", "/nonexistent.npz", "--test", "35_01:1:30:12"]) == 2
+
+
+
+def test_estimate_renders_the_test_trial_on_the_models_skeleton(model, data_dir, tmp_path, monkeypatch, capsys):
+    """Without --skeleton the test trial is rendered on the skeleton saved in the
+    model file: here subject 86's, in a data folder (offline) that has no subject 35."""
+    import socket
+
+    from hgp_ppl import estimate as estimate_module
+    from hgp_ppl import load_skeleton
+    from hgp_ppl.model import HGPLVM
+
+    only86 = tmp_path / "data" / "86"
+    only86.mkdir(parents=True)
+    for name in ("86.asf", "86_07.amc"):
+        (only86 / name).symlink_to(data_dir / "86" / name)
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    monkeypatch.setenv("HGP_PPL_CMU_URL", f"http://127.0.0.1:{port}")  # nothing listens: no download
+    monkeypatch.setenv("HGP_PPL_CACHE_DIR", str(tmp_path / "cache"))
+    path = tmp_path / "model86.npz"
+    HGPLVM(model.trained, load_skeleton("86", data_dir=data_dir)).save(path)
+    seen = []
+    real = estimate_module.estimate
+
+    def spy(m, trial, **kw):
+        seen.append(trial)
+        return real(m, trial, **kw)
+
+    monkeypatch.setattr(estimate_module, "estimate", spy)
+    argv = ["estimate", "--model", str(path), "--test", "86_07:2052:2100:24", "--particles", "10",
+            "--layers", "2", "--quiet", "--data-dir", str(tmp_path / "data")]
+    assert cli.main(argv) == 0, capsys.readouterr().err
+    assert seen[0].skeleton == HGPLVM.load(path).skeleton and seen[0].frame_numbers.tolist() == [2052, 2076]
+    # --skeleton still overrides: 35 is looked up, and is not there.
+    assert cli.main([*argv, "--skeleton", "35"]) == 2
+    assert "35.asf" in capsys.readouterr().err and len(seen) == 1

@@ -6,13 +6,13 @@ import pytest
 from hgp_ppl import load_trial
 from hgp_ppl.data import splice
 from hgp_ppl.errors import DataError
+from hgp_ppl.experiments import combined_pose, occlusion
 from hgp_ppl.gpdm import GPDMConfig
-from hgp_ppl.monocular import combined_pose, occlusion
 from hgp_ppl.pose import LEAF_BONES
 from hgp_ppl.training import FitConfig
 
-REDUCED = dict(test="35_01:1:358:24", seeds=1, particles=60, layers=8, progress=False,
-               fit_config=FitConfig(iterations=150), gpdm_config=GPDMConfig(iterations=100))
+REDUCED = {"test": "35_01:1:358:24", "seeds": 1, "particles": 60, "layers": 8, "progress": False,
+           "fit_config": FitConfig(iterations=150), "gpdm_config": GPDMConfig(iterations=100)}
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from hgp_ppl import cli
+from hgp_ppl.experiments import format_table, novel_pose
 from hgp_ppl.gpdm import GPDMConfig
-from hgp_ppl.reproduce import format_table, novel_pose
 from hgp_ppl.training import FitConfig
 
 
@@ -19,8 +19,8 @@ def reduced(tmp_path_factory, data_dir):
     old = os.environ.get("HGP_PPL_CACHE_DIR")
     os.environ["HGP_PPL_CACHE_DIR"] = str(cache)
     try:
-        kw = dict(data_dir=data_dir, test="35_01:1:358:24", seeds=2, particles=60, layers=6, progress=False,
-                  fit_config=FitConfig(iterations=200), gpdm_config=GPDMConfig(iterations=100))
+        kw = {"data_dir": data_dir, "test": "35_01:1:358:24", "seeds": 2, "particles": 60, "layers": 6,
+              "progress": False, "fit_config": FitConfig(iterations=200), "gpdm_config": GPDMConfig(iterations=100)}
         first = novel_pose(**kw)
         second = novel_pose(**kw, plots_dir=tmp_path_factory.mktemp("plots"))
     finally:
@@ -62,7 +62,7 @@ def test_reproduction_json_shape_cache_and_plots(reduced):
 
 def test_reference_nearest_training_frame_matches_the_stated_figure(model, walk35):
     """On the exact §5.1 frames the nearest training frame is 83.0 mm away (SPEC)."""
-    from hgp_ppl.reproduce import reference_errors
+    from hgp_ppl.experiments.report import reference_errors
 
     refs = reference_errors(model, walk35)
     assert refs["nearest_training_frame_mm"] == pytest.approx(83.0, abs=0.1)
@@ -73,3 +73,42 @@ def test_reproduce_cli_bad_input(capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--seeds" in err[0]
     assert cli.main(["reproduce", "novel-pose", "--test", "35_01:1:2000:4", "--seeds", "1"]) == 2
+
+
+def test_trial_spec_from_text_or_parsed_pair():
+    from hgp_ppl.experiments.protocol import trial_spec
+
+    assert trial_spec("35_01:1:358:24") == trial_spec(("35_01", range(1, 358, 24)))
+    s = trial_spec(("35_01", range(1, 358, 24)))
+    assert (s.name, s.frames, s.text) == ("35_01", range(1, 358, 24), "35_01:1:358:24")
+    assert trial_spec("35_01:1:358").text == "35_01:1:358"  # text is kept as given
+    assert trial_spec(("86_07", None)).text == "86_07"
+
+
+def test_training_code_hash_covers_the_training_modules(monkeypatch):
+    from hgp_ppl.experiments import protocol
+
+    base = protocol.training_code_hash()
+    assert len(base) == 64 and base == protocol.training_code_hash()
+    monkeypatch.setattr(protocol, "TRAINING_MODULES", (*protocol.TRAINING_MODULES, "hgp_ppl.no_such_module"))
+    assert protocol.training_code_hash() != base  # an absent optional module is tolerated, and counted
+    monkeypatch.setattr(protocol, "TRAINING_MODULES", ("hgp_ppl.training",))
+    assert protocol.training_code_hash() != base
+
+
+def test_reproduce_cli_passes_the_parsed_test_spec_through(monkeypatch, capsys):
+    from hgp_ppl import experiments
+
+    calls = []
+
+    def fake(**kw):
+        calls.append(kw)
+        errs = {f"{e}{s}": 1.0 for e in ("optimistic_error_mm", "weighted_error_mm", "expected_error_mm")
+                for s in ("", "_sd")}
+        return {"protocol": {"train": ["86_07"], "test": "t"}, "methods": {"m": {**errs, "seeds": [0]}},
+                "stage_seconds": {}}
+
+    monkeypatch.setitem(experiments.EXPERIMENTS, "novel-pose", (fake, "fake"))
+    assert cli.main(["reproduce", "novel-pose", "--test", "35_01:1:358:24", "--seeds", "1", "--quiet"]) == 0
+    assert calls[0]["test"] == ("35_01", range(1, 358, 24))
+    assert "fake: train 86_07; test t" in capsys.readouterr().out
