@@ -71,10 +71,23 @@ def test_model_docs_snippets_run(data_dir, monkeypatch, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "tree spec: leaf 'legs' owns no bones" in out
     assert "(80, 2) [(40, 2), (40, 2)]" in out
+    assert "(80, 2) [0 0 0] 1" in out  # every training root latent and its activity
+    assert "1 ['abdomen', 'head', 'left_arm'" in out  # frame 45 is activity 1; no "activity" entry
+    # The walk visits parents first, and summing its Gaussians gives the component's log-prior.
+    assert "['lower_body', 'abdomen', 'upper_body', 'left_leg', 'right_leg', 'left_arm', 'head', 'right_arm']" in out
+    assert np.isclose(float(namespace["by_walk"]), float(namespace["lp"]), rtol=1e-5, atol=1e-4)
     assert "['left_arm', 'head', 'right_arm']" in out
+    assert "(1000, 2) True" in out
     assert "['left_leg', 'right_leg', 'left_arm', 'head', 'right_arm']" in out
     assert "(50,) (15, 3) True" in out
-    assert "{} 50.0" in out  # particle parameters: none in 3D, the pelvis offset in 2D
+    # The mixture's log-prior: this frame is all activity 1's, so component 1 halved.
+    assert np.isclose(float(namespace["model"].log_prior(namespace["position"])),
+                      float(namespace["lp"]) - np.log(2), atol=1e-3)
+    assert "['upper_body']" in out  # no back-off below upper_body with the head marker missing
+    assert "HGPLVM True" in out and "no training record inside jit" in out
+    assert len(namespace["compiled"]) == 1  # the model is a jit argument: one compilation for both
+    assert "{} {'pelvis_offset': 50.0}" in out  # free parameters: none in 3D, the pelvis offset in 2D
+    assert "-4.956" in out  # the offset's prior, N(0, 50²), at 25 mm
     assert "('86_07', '91_26') True" in out and "hgp-ppl-model 1" in out
     assert float(namespace["err"].mean()) < 20.0
 
