@@ -15,7 +15,6 @@ Bad input exits with status 2 and one line on stderr; see :mod:`hgp_ppl.cli_util
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
@@ -30,14 +29,17 @@ from .cli_util import (
     ArgumentParser,
     UsageError,
     add_data_dir,
+    check_cli_output,
     frames_arg,
     load_trial_spec,
     output_stream,
     report,
     resolve_skeleton,
     run_guarded,
+    seed_arg,
     trial_spec_arg,
 )
+from .files import check_output_dir, dumps_json
 from .pose import motion_channels, motion_root
 from .training import FitConfig
 
@@ -86,6 +88,7 @@ def configure_markers(p: argparse.ArgumentParser) -> None:
 
 
 def run_markers(args: argparse.Namespace) -> int:
+    check_cli_output(args.out, "--out", args.asf, args.amc, args.skeleton, make_parents=True)
     source = parse_asf(args.asf)
     motion = parse_amc(args.amc, source)
     if args.frames is not None:
@@ -94,12 +97,12 @@ def run_markers(args: argparse.Namespace) -> int:
     positions_mm = np.round(render_markers(target, motion), 4)
     frames = [int(n) for n in motion.frame_numbers]
     if args.format == "json":
-        text = json.dumps({
+        text = dumps_json({
             "markers": list(kinematics.MARKER_NAMES),
             "frames": frames,
             "positions_mm": positions_mm.tolist(),
             "skeleton": str(target.path),
-        }) + "\n"
+        }, args.out or "-", indent=None)
     else:
         rows = ["frame,marker,x_mm,y_mm,z_mm"]
         for n, frame in zip(frames, positions_mm):
@@ -123,7 +126,8 @@ def configure_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.npz, no pickle)")
     p.add_argument("--iterations", type=int, default=FitConfig.iterations,
                    help=f"L-BFGS iterations (default {FitConfig.iterations})")
-    p.add_argument("--seed", type=int, default=0, help="seed of the initialisation jitter (default 0)")
+    p.add_argument("--seed", type=seed_arg, default=0,
+                   help="seed of the initialisation jitter, 0 to 2^32-1 (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_data_dir(p)
 
@@ -135,8 +139,11 @@ def run_train(args: argparse.Namespace) -> int:
 
     if args.iterations < 1:
         raise UsageError("--iterations must be at least 1", prog=f"{PROG} train")
+    check_cli_output(args.out, "--out", args.skeleton, make_parents=False)  # before any work
     skeleton = resolve_skeleton(args.skeleton, data_dir=args.data_dir)
     trials = [load_trial_spec(spec, skeleton=skeleton, data_dir=args.data_dir) for spec in args.train]
+    inputs = [skeleton.path, *(p for t in trials for p in (t.motion.path, t.source_skeleton.path))]
+    check_cli_output(args.out, "--out", *inputs, make_parents=False)  # nor any input file it read
     trained = fit(trials, config=FitConfig(iterations=args.iterations, seed=args.seed),
                   progress=not args.quiet)
     model = HGPLVM(trained, skeleton)
@@ -166,7 +173,7 @@ def configure_estimate(p: argparse.ArgumentParser) -> None:
                    help="APF particles (default 100); other samplers spend the same budget of "
                    "particles × layers log-density evaluations per frame their own way")
     p.add_argument("--layers", type=int, metavar="R", help="APF annealing layers (default 10); see --particles")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=seed_arg, default=0, help="random seed, 0 to 2^32-1 (default 0)")
     p.add_argument("--observation", choices=("3d", "2d"), default="3d",
                    help="3d markers, or their orthographic (z, y) image (default 3d)")
     p.add_argument("--missing", default="", metavar="MARKER,...", help="markers to leave out of the observation")
@@ -192,10 +199,12 @@ def run_estimate(args: argparse.Namespace) -> int:
                          "has no budget_options); run it without them", prog=prog)
     missing = [m for m in args.missing.split(",") if m]
     parse_missing(missing)  # bad names fail before any work
+    check_cli_output(args.json, "--json", args.model, args.skeleton)  # before any work
     model = HGPLVM.load(args.model)
     # The hypotheses are rendered on the model's skeleton; the truth should be too, unless asked otherwise.
     skeleton = model.skeleton if args.skeleton is None else args.skeleton
     trial = load_trial_spec(args.test, skeleton=skeleton, data_dir=args.data_dir)
+    check_cli_output(args.json, "--json", trial.skeleton.path, trial.motion.path, trial.source_skeleton.path)
     result = estimate(model, trial, sampler=args.sampler, particles=args.particles, layers=args.layers,
                       seed=args.seed, observation=args.observation, missing=missing,
                       progress=not args.quiet)
@@ -210,9 +219,9 @@ def run_estimate(args: argparse.Namespace) -> int:
           f"{out['logdensity_evaluations']} log-density evaluations, {out['seconds']:.1f} s "
           f"(+ {out['compile_seconds']:.1f} s compilation)")
     if args.json:
+        text = dumps_json(out, args.json)  # strict JSON: a NaN is an error, not an invalid file
         with output_stream(args.json) as fh:
-            json.dump(out, fh, indent=1)
-            fh.write("\n")
+            fh.write(text)
     return 0
 
 
@@ -227,7 +236,10 @@ def configure_reproduce(p: argparse.ArgumentParser) -> None:
                    "waving from 9 points in 2D; occlusion: §5.3, occluded right arm and lost knee in 2D")
     p.add_argument("--test", type=trial_spec_arg, metavar="TRIAL:START:STOP:STEP",
                    help="test frames (default: the protocol's, 35_01:1:358:4)")
-    p.add_argument("--seeds", type=int, default=5, help="seeds 0..K-1 (default 5)")
+    p.add_argument("--seeds", type=int, default=5, help="APF seeds 0..K-1 (default 5)")
+    p.add_argument("--training-seeds", type=int, default=1, metavar="K",
+                   help="train the models from K seeds of the initialisation 0..K-1 and pool the runs, so the "
+                   "spread covers training too (default 1)")
     p.add_argument("--particles", type=int, default=100, help="particles (default 100)")
     p.add_argument("--layers", type=int, default=10, help="annealing layers (default 10)")
     p.add_argument("--json", metavar="FILE", help="write the result as JSON here")
@@ -241,20 +253,24 @@ def run_reproduce(args: argparse.Namespace) -> int:
     from .experiments import EXPERIMENTS, format_table
 
     prog = f"{PROG} reproduce"
-    if args.seeds < 1 or args.particles < 2 or args.layers < 1:
-        raise UsageError("--seeds must be >= 1, --particles >= 2, --layers >= 1", prog=prog)
+    if args.seeds < 1 or args.particles < 2 or args.layers < 1 or args.training_seeds < 1:
+        raise UsageError("--seeds must be >= 1, --training-seeds >= 1, --particles >= 2, --layers >= 1", prog=prog)
     experiment, title = EXPERIMENTS[args.experiment]
+    # Outputs are checked before the experiment runs; their folders (results/) are made.
+    check_cli_output(args.json, "--json", make_parents=True)
+    if args.plots:
+        check_output_dir(args.plots, what="--plots")
     result = experiment(data_dir=args.data_dir, test=args.test, seeds=args.seeds, particles=args.particles,
                         layers=args.layers, plots_dir=args.plots, progress=not args.quiet,
-                        use_cache=not args.no_cache)
+                        use_cache=not args.no_cache, training_seeds=args.training_seeds)
     print(f"{title}: train {', '.join(result['protocol']['train'])}; test {result['protocol']['test']}")
     print(format_table(result))
     if args.plots:
         print("figures: " + ", ".join(result["plots"]))
     if args.json:
+        text = dumps_json(result, args.json)  # strict JSON: a NaN is an error, not an invalid file
         with output_stream(args.json) as fh:
-            json.dump(result, fh, indent=1)
-            fh.write("\n")
+            fh.write(text)
     return 0
 
 

@@ -27,6 +27,7 @@ from typing import TextIO
 from .acclaim import Skeleton, parse_asf
 from .data import Trial, load_skeleton, load_trial, parse_frames, parse_trial_spec
 from .errors import DataError, ParseError
+from .files import atomic_write, check_output
 
 PROG = "hgp-ppl"
 EXIT_OK = 0
@@ -105,13 +106,29 @@ frames_arg = _typed(parse_frames)
 #: ``TRIAL[:START:STOP[:STEP]]`` -> ``(trial, range | None)`` (docs/skeletons.md).
 trial_spec_arg = _typed(parse_trial_spec)
 
+SEED_MAX = 2**32 - 1
+
+
+def seed_arg(text: str) -> int:
+    """argparse type: a seed, an integer in [0, 2³² − 1]."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer seed") from None
+    if not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(f"seed {text} out of range: expected an integer in [0, {SEED_MAX}]")
+    return value
+
 
 def existing_dir(text: str) -> Path:
-    """argparse type: a directory that exists."""
-    path = Path(text)
-    if not path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: no such directory")
-    return path
+    """argparse type: a directory that exists (the check ``$HGP_PPL_DATA_DIR``
+    gets too, :func:`~hgp_ppl.data.check_data_dir`)."""
+    from .data import check_data_dir
+
+    try:
+        return check_data_dir(text)
+    except DataError as err:
+        raise argparse.ArgumentTypeError(one_line(err)) from None
 
 
 def add_data_dir(parser: argparse.ArgumentParser) -> None:
@@ -149,11 +166,32 @@ def load_trial_spec(spec: tuple[str, range | None] | str, *, skeleton=None, data
 
 @contextlib.contextmanager
 def output_stream(path: str | os.PathLike | None) -> Iterator[TextIO]:
-    """``path`` opened for writing text, or stdout when ``path`` is None or ``-``."""
+    """``path`` opened for writing text, or stdout when ``path`` is None or ``-``.
+
+    A file is written atomically (:func:`hgp_ppl.files.atomic_write`, missing
+    folders created): if the block fails, ``path`` is left as it was."""
     if path is None or str(path) == "-":
         yield sys.stdout
         sys.stdout.flush()
         return
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", encoding="utf-8", newline="") as fh:
+    with atomic_write(path, "w", make_parents=True) as fh:
         yield fh
+
+
+def is_stdout(path) -> bool:
+    """Whether an output option means stdout (absent or ``-``)."""
+    return path is None or str(path) == "-"
+
+
+def file_inputs(*values) -> list[str]:
+    """The values of input options that name files (a skeleton given as a
+    subject id names none), for :func:`hgp_ppl.files.check_output`."""
+    return [str(v) for v in values if v is not None and not str(v).isdigit() and os.path.isfile(v)]
+
+
+def check_cli_output(path, option: str, *inputs, make_parents: bool = False) -> None:
+    """Before any work: ``path`` (the value of ``option``, e.g. ``--json``) can
+    be written (its folder exists, or with ``make_parents`` can be made) and is
+    none of ``inputs``; nothing to check for stdout."""
+    if not is_stdout(path):
+        check_output(path, inputs=file_inputs(*inputs), what=option, make_parents=make_parents)

@@ -6,11 +6,22 @@ image, with seeded noise and per-frame masks), runs the sampler over all
 frames (batched, in chunks so a progress bar can move) and scores every frame
 with the optimistic, weighted and expected-pose errors (docs/reproduce-novel-pose.md), per body
 part, and (2D) the reprojection error over the observed markers.
+
+Faults: a sampler's bad option (its ValueError, or a budget it cannot spend)
+and a request that cannot fit in memory (:func:`check_memory`, before
+anything runs) are :class:`~hgp_ppl.errors.DataError` naming the sampler.  A
+frame no particle of which has a finite likelihood (the APF then weighs its
+particles equally, ``info.no_finite_likelihood``), or for which a sampler
+returns non-finite weights or poses, is not an error: the other frames are
+kept, and :func:`estimate` **warns** (:class:`EstimateWarning`) naming the
+frames.
 """
 
 from __future__ import annotations
 
+import os
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import jax
@@ -26,6 +37,21 @@ from .synthesis import synthesise
 
 #: Chunk of frames per batched sampler call (one compilation, a moving progress bar).
 CHUNK = 16
+
+SEED_MAX = 2**32 - 1
+
+
+class EstimateWarning(UserWarning):
+    """Some frames could not be weighed (see the module docstring)."""
+
+
+def check_seed(seed) -> int:
+    """``seed`` if it is an integer in [0, 2³² − 1], else DataError."""
+    import numbers
+
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, numbers.Integral) or not 0 <= seed <= SEED_MAX:
+        raise DataError(f"seed must be an integer in [0, {SEED_MAX}], got {seed!r}")
+    return int(seed)
 
 
 @dataclass
@@ -105,16 +131,105 @@ def prepare(model, sampler: str = "apf", *, particles: int | None = None, layers
     translates it into its own options (``budget_options`` of its factory; a
     sampler without one refuses an explicit budget).  ``options`` are passed
     to the sampler on top.  Building (and so compiling) is the expensive part:
-    pass the pair to :func:`estimate` as ``prepared`` to reuse it across seeds."""
+    pass the pair to :func:`estimate` as ``prepared`` to reuse it across seeds.
+
+    A sampler's ValueError (a bad option, a budget it cannot spend), an
+    unknown sampler and a request too big for memory (:func:`check_memory`)
+    are :class:`~hgp_ppl.errors.DataError` naming the sampler."""
     from samplers import base
 
     model = model.with_observation_model(observation_model(observation))
     try:
+        base.get(sampler)
+    except KeyError as err:
+        raise DataError(err.args[0]) from None
+    try:
         opts = base.budget_options(sampler, model, particles=particles, layers=layers)
-    except base.BudgetError as err:
-        raise DataError(str(err)) from None
-    opts.update(options or {})
-    return model, base.make(sampler, model, **opts)
+        opts.update(options or {})
+        check_memory(model, sampler, opts)
+        built = base.make(sampler, model, **opts)
+    except DataError:
+        raise
+    except ValueError as err:  # a sampler's bad option, or a budget it cannot spend (BudgetError)
+        text = str(err)
+        named = text if text.startswith(f"sampler {sampler!r}") else f"sampler {sampler!r}: {text}"
+        raise DataError(named) from err
+    return model, built
+
+
+# ---------------------------------------------------------------- memory
+
+
+def available_memory() -> tuple[int, str]:
+    """Bytes free for a search and where: the accelerator's, else the host's
+    (``MemAvailable`` of /proc/meminfo, else all physical memory)."""
+    dev = jax.devices()[0]
+    try:
+        stats = (dev.memory_stats() if dev.platform != "cpu" else None) or {}
+    except Exception:  # noqa: BLE001 - a backend without statistics: fall back to the host's
+        stats = {}
+    if "bytes_limit" in stats:
+        return int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0)), f"{dev.platform} memory"
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024, "available memory"
+    except (OSError, ValueError, IndexError):
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"), "physical memory"
+
+
+def _bytes(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB", "TB", "PB"):
+        if n < 1000 or unit == "PB":
+            return f"{n:.3g} {unit}"
+        n /= 1000
+    return f"{n:.3g} PB"  # pragma: no cover
+
+
+def memory_needed(model, options: dict, frames: int = CHUNK) -> tuple[int, str] | None:
+    """About how many bytes a sampler with ``options`` holds at once for
+    ``frames`` frames, and the count it grows with (None: it does not say).
+
+    Per particle (``num_particles``: the APF, SMC, plugins of that name) a
+    frame holds, in float32 and twice over for the intermediates: the
+    position, the pose, the rendered markers and one kernel row per node
+    against the training points (an estimate, about 1.5× what XLA reports for
+    the APF).  emcee (``num_walkers`` × ``num_steps``) keeps every step's
+    walkers (the chain), per component."""
+    from samplers import base
+
+    position = jax.eval_shape(base.component(model, 0).sample_prior, jax.random.PRNGKey(0))
+    dim = sum(int(np.prod(v.shape)) for v in jax.tree.leaves(position))
+    if "num_particles" in options:
+        pose = jax.eval_shape(base.component(model, 0).decode, position)
+        markers = len(MARKER_NAMES) * int(getattr(getattr(model, "observation_model", None), "dims", 3))
+        trained = getattr(model, "trained", None)
+        rows = int(np.shape(getattr(trained, "poses", np.zeros((0,))))[0])
+        nodes = len(getattr(model, "nodes", ("position",)))
+        per_particle = 2 * 4 * (dim + int(np.prod(pose.shape)) + markers + rows * nodes)
+        n = int(options["num_particles"])
+        return n * per_particle * frames, f"{n} particles"
+    if "num_walkers" in options and "num_steps" in options:
+        walkers = int(options["num_walkers"]) * base.num_components(model)
+        steps = int(options["num_steps"]) + 1
+        return walkers * steps * (dim + 2) * 8 * frames, f"{walkers} walkers × {steps - 1} steps"
+    return None
+
+
+def check_memory(model, sampler: str, options: dict, frames: int = CHUNK) -> None:
+    """DataError if the sampler's request (:func:`memory_needed`) exceeds the
+    memory available (:func:`available_memory`), before anything is compiled."""
+    need = memory_needed(model, options, frames)
+    if need is None:
+        return
+    needed, what = need
+    free, where = available_memory()
+    if needed > free:
+        raise DataError(f"sampler {sampler!r} with {what} would need about {_bytes(needed)} for a chunk of "
+                        f"{frames} frames, more than the {_bytes(free)} of {where}; "
+                        f"{'use fewer particles' if 'particles' in what else 'use a smaller budget'}")
 
 
 def _search(s, keys, obs, progress: bool):
@@ -145,6 +260,26 @@ def _search(s, keys, obs, progress: bool):
     return jax.tree.map(lambda *xs: np.concatenate(xs), *results), seconds, compile_seconds
 
 
+def _warn_unweighed(sampler: str, frame_numbers, res) -> None:
+    """Warn (:class:`EstimateWarning`) naming the frames that could not be weighed."""
+    frames = np.asarray(frame_numbers)
+    flag = getattr(res.info, "no_finite_likelihood", None)
+    if flag is not None:
+        flag = np.asarray(flag).reshape(len(frames), -1).any(axis=1)
+        if flag.any():
+            warnings.warn(f"{sampler}: no particle had a finite likelihood at frame(s) "
+                          f"{', '.join(map(str, frames[flag]))} (an observation the model cannot weigh, such as "
+                          "points far out of range); their particles were weighted equally",
+                          EstimateWarning, stacklevel=3)
+    weights = np.asarray(res.weights).reshape(len(frames), -1)
+    pose = np.asarray(res.expected_pose).reshape(len(frames), -1)
+    bad = ~(np.isfinite(weights).all(1) & np.isfinite(pose).all(1))
+    if bad.any():
+        warnings.warn(f"{sampler}: non-finite weights or expected pose at frame(s) "
+                      f"{', '.join(map(str, frames[bad]))}; their errors are not finite",
+                      EstimateWarning, stacklevel=3)
+
+
 def estimate(
     model,
     trial: Trial,
@@ -173,7 +308,11 @@ def estimate(
     noise and the sampler's per-frame keys.
     ``prepared``: a ``(model, sampler)`` pair from :func:`prepare` (then
     ``sampler``, ``particles``, ``layers``, ``observation`` and ``options`` are
-    taken as given to it)."""
+    taken as given to it).  ``seed``: an integer in [0, 2³² − 1].
+
+    Frames that cannot be weighed are kept and reported by an
+    :class:`EstimateWarning` naming them (see the module docstring)."""
+    seed = check_seed(seed)
     if prepared is None:
         prepared = prepare(model, sampler, particles=particles, layers=layers, observation=observation,
                            options=options)
@@ -187,6 +326,7 @@ def estimate(
     truth, image, masks = syn.truth_markers, syn.image, syn.masks
     two_d = obs_model.dims == 2
     res, seconds, compile_seconds = _search(s, jax.random.split(key, len(truth)), syn.observations, progress)
+    _warn_unweighed(sampler, trial.frame_numbers, res)
     pm = np.asarray(jax.vmap(jax.vmap(model.markers))(jnp.asarray(res.poses)))
     em = np.asarray(jax.vmap(model.markers)(jnp.asarray(res.expected_pose)))
     w = res.weights / res.weights.sum(1, keepdims=True)

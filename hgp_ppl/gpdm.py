@@ -298,48 +298,101 @@ class GPDMActivity:
 
 # ---------------------------------------------------------------- files
 
+#: The GPDM file's format name and version (its ``meta.json``).
+GPDM_FORMAT, GPDM_VERSION = "hgp-ppl-gpdm", 1
+
+
+def _check_gpdms(gpdms: list[TrainedGPDM], skeleton: Skeleton) -> None:
+    """Raise :class:`hgp_ppl.io.Bad` unless ``gpdms`` are consistent, finite
+    GPDMs on ``skeleton`` (shapes, finite values, scales and log-parameters in
+    range, as :func:`hgp_ppl.io.check_trained` checks an H-GPLVM)."""
+    from .io import LOG_PARAM_RANGE, MAX_ACTIVITIES, SCALE_RANGE, Bad, _int_array, _real_array, check_skeleton
+
+    P = check_skeleton(skeleton).dim
+    if not 1 <= len(gpdms) <= MAX_ACTIVITIES:
+        raise Bad(f"{len(gpdms)} GPDMs, expected 1 to {MAX_ACTIVITIES}")
+    q = None
+    for i, g in enumerate(gpdms):
+        if not isinstance(g.name, str):
+            raise Bad(f"GPDM {i} has name {g.name!r}, expected a string")
+        n = np.shape(g.poses)[0] if np.ndim(g.poses) == 2 else None
+        _real_array(g.poses, f"{i}/poses", (n, P), what=f" ({P} channels of the skeleton's pose vector)")
+        if not n:
+            raise Bad(f"{i}/poses has no frames")
+        if q is None:
+            q = np.shape(g.latents)[1] if np.ndim(g.latents) == 2 else None
+        _real_array(g.latents, f"{i}/latents", (n, q), what=" (one latent point per frame, the same latent "
+                    "dimension in every GPDM)")
+        _real_array(g.mean, f"{i}/mean", (P,))
+        _real_array(g.scale, f"{i}/scale", (P,), *SCALE_RANGE)
+        _real_array(g.observation_kernel, f"{i}/observation_kernel", (4,), *LOG_PARAM_RANGE)
+        _real_array(g.dynamics_kernel, f"{i}/dynamics_kernel", (4,), *LOG_PARAM_RANGE)
+        _real_array(g.objective, f"{i}/objective", (None,), -np.inf, np.inf)
+        frames = _int_array(g.frame_numbers, f"{i}/frame_numbers")
+        if frames.shape != (n,):
+            raise Bad(f"{i}/frame_numbers has {frames.shape[0]} entries, expected {n}")
+    if not q:
+        raise Bad("the GPDMs have no latent dimensions")
+
+
 def save_gpdms(path, gpdms: list[TrainedGPDM], skeleton: Skeleton) -> None:
-    """The GPDMs of one baseline as one .npz (arrays + meta.json, no pickle)."""
-    import json
+    """The GPDMs of one baseline as one .npz (arrays + meta.json, no pickle),
+    written atomically; GPDMs that :func:`load_gpdms` would refuse (a NaN, a
+    shape mismatch) raise :class:`~hgp_ppl.errors.DataError` instead."""
     import os
 
-    from .io import skeleton_to_json
+    from .files import atomic_write, dumps_json
+    from .io import Bad, skeleton_to_json
 
+    try:
+        _check_gpdms(gpdms, skeleton)
+    except Bad as err:
+        raise DataError(f"{os.fspath(path)}: GPDMs not written: {err}") from None
     arrays = {}
     for i, g in enumerate(gpdms):
         for k in ("frame_numbers", "poses", "mean", "scale", "latents", "dynamics_kernel", "objective"):
             arrays[f"{i}/{k}"] = np.asarray(getattr(g, k))
         arrays[f"{i}/observation_kernel"] = np.asarray(g.observation_kernel, dtype=np.float64)
-    meta = {"format": "hgp-ppl-gpdm", "version": 1, "names": [g.name for g in gpdms],
+    meta = {"format": GPDM_FORMAT, "version": GPDM_VERSION, "names": [g.name for g in gpdms],
             "skeleton": skeleton_to_json(skeleton)}
-    arrays["meta.json"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-    tmp = f"{os.fspath(path)}.tmp-{os.getpid()}"
-    with open(tmp, "wb") as fh:
+    text = dumps_json(meta, path, indent=None, what="the GPDM file's meta.json")
+    arrays["meta.json"] = np.frombuffer(text.encode(), dtype=np.uint8)
+    with atomic_write(path, "wb") as fh:
         np.savez_compressed(fh, **arrays)
-    os.replace(tmp, path)
 
 
 def load_gpdms(path) -> tuple[list[TrainedGPDM], Skeleton]:
-    """Read a file of :func:`save_gpdms`: (the GPDMs, their skeleton); a bad file
-    raises :class:`~hgp_ppl.errors.ParseError`."""
-    import json
-    import zipfile
+    """Read a file of :func:`save_gpdms`: (the GPDMs, their skeleton).
 
-    from .errors import ParseError
-    from .io import skeleton_from_json
+    Read as :func:`hgp_ppl.io.load_model` reads a model (meta.json first, only
+    the entries it names, each size-checked before reading); anything but
+    consistent, finite GPDMs raises :class:`~hgp_ppl.errors.ParseError`."""
+    from .io import MAX_ACTIVITIES, Archive, Bad, check_skeleton, json_field, json_value, skeleton_from_json
 
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            files = {k: z[k] for k in z.files}
-        meta = json.loads(files["meta.json"].tobytes().decode())
-        if meta.get("format") != "hgp-ppl-gpdm" or meta.get("version") != 1:
-            raise ParseError(str(path), None, f"not a version-1 hgp-ppl GPDM file (got {meta.get('format')} "
-                                              f"version {meta.get('version')})")
-        gpdms = [TrainedGPDM(name, files[f"{i}/frame_numbers"], files[f"{i}/poses"], files[f"{i}/mean"],
-                             files[f"{i}/scale"], files[f"{i}/latents"],
-                             RBFBiasParams(*files[f"{i}/observation_kernel"]), files[f"{i}/dynamics_kernel"],
-                             files[f"{i}/objective"])
-                 for i, name in enumerate(meta["names"])]
-        return gpdms, skeleton_from_json(meta["skeleton"])
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as err:
-        raise ParseError(str(path), None, f"not a readable hgp-ppl GPDM file ({err})") from None
+    with Archive(path, what="hgp-ppl GPDM file") as z:
+        meta = z.meta(GPDM_FORMAT, GPDM_VERSION)
+        try:
+            names = json_field(meta, "names", list, "meta.json")
+            if not 1 <= len(names) <= MAX_ACTIVITIES:
+                raise Bad(f"meta.json.names has {len(names)} entries, expected 1 to {MAX_ACTIVITIES}")
+            for i, name in enumerate(names):
+                json_value(name, str, f"meta.json.names[{i}]")
+            skeleton = skeleton_from_json(meta.get("skeleton"))
+            P = check_skeleton(skeleton).dim
+        except Bad as err:
+            raise z.fail(str(err)) from None
+        gpdms = []
+        for i, name in enumerate(names):
+            poses = z.array(f"{i}/poses", (None, P), "float")
+            n = poses.shape[0]
+            latents = z.array(f"{i}/latents", (n, None), "float")
+            gpdms.append(TrainedGPDM(
+                name, z.array(f"{i}/frame_numbers", (n,), "int"), poses, z.array(f"{i}/mean", (P,), "float"),
+                z.array(f"{i}/scale", (P,), "float"), latents,
+                RBFBiasParams(*z.array(f"{i}/observation_kernel", (4,), "float")),
+                z.array(f"{i}/dynamics_kernel", (4,), "float"), z.array(f"{i}/objective", (None,), "float")))
+        try:
+            _check_gpdms(gpdms, skeleton)
+        except Bad as err:
+            raise z.fail(str(err)) from None
+    return gpdms, skeleton

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .files import atomic_write
 from .kinematics import build, joint_positions
 
 COLOURS = {"truth": "k", "hgplvm_apf": "tab:blue", "gpdm_apf": "tab:red", "hgplvm_apf_flat": "tab:orange"}
@@ -23,6 +24,19 @@ def _plt():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def save_figure(fig, path, *, dpi: int = 100) -> None:
+    """Write ``fig`` to ``path`` atomically (:func:`hgp_ppl.files.atomic_write`;
+    the format from the suffix, PNG without one) and close it, even on failure:
+    an interrupted save leaves no partial image and no temporary file."""
+    plt = _plt()
+    try:
+        fmt = Path(path).suffix.lstrip(".").lower() or "png"
+        with atomic_write(path, "wb") as fh:
+            fig.savefig(fh, dpi=dpi, format=fmt)
+    finally:
+        plt.close(fig)
 
 
 def skeleton_segments(skeleton, poses, layout):
@@ -47,8 +61,7 @@ def plot_errors_per_frame(path, frames, errors: dict[str, np.ndarray], *, title:
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def plot_stick_figures(path, skeleton, layout, frames, rows: dict[str, np.ndarray], *, title: str,
@@ -82,8 +95,7 @@ def plot_stick_figures(path, skeleton, layout, frames, rows: dict[str, np.ndarra
                           va="center", fontsize=9)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)
 
 
 def plot_latent_particles(path, model, particles: dict, weights, *, title: str):
@@ -109,8 +121,7 @@ def plot_latent_particles(path, model, particles: dict, weights, *, title: str):
     axes.ravel()[0].legend(fontsize=7)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)
 
 
 def ensure_dir(path) -> Path:
@@ -148,5 +159,4 @@ def plot_2d_overlay(path, skeleton, layout, frames, results: dict, rows, *, titl
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)

@@ -41,12 +41,19 @@ def synthesise(model, trial: Trial, *, observation_model, masks, noise_mm: float
 
     ``model`` supplies the markers (``model.markers``); ``masks`` (F, 15) the
     observed markers of each frame; ``noise_mm`` the sd of the Gaussian noise
-    drawn from ``key`` (default 0 for 3D, 10 mm for 2D)."""
+    drawn from ``key`` (default 0 for 3D, 10 mm for 2D).  Masks must be 0/1
+    (DataError otherwise); a non-finite point is unobserved (see
+    :func:`hgp_ppl.observation.observe`)."""
     truth = np.asarray(jax.vmap(model.markers)(jnp.asarray(trial.poses, jnp.float32)))
     n = truth.shape[0]
     masks = np.asarray(masks, dtype=np.float32)
     if masks.shape != (n, len(MARKER_NAMES)):
         raise DataError(f"masks: expected shape ({n}, {len(MARKER_NAMES)}), got {masks.shape}")
+    odd = ~((masks == 0) | (masks == 1))
+    if odd.any():
+        f, m = np.argwhere(odd)[0]
+        raise DataError(f"masks: values must be 0 (missing) or 1 (observed), got {masks[f, m].item()!r} at frame "
+                        f"index {f}, marker {MARKER_NAMES[m]}")
     two_d = observation_model.dims == 2
     shifted = truth.copy()
     if two_d:  # the subject moves along z by its true root translation

@@ -103,6 +103,9 @@ def fit(
     given ``config.seed``.
     """
     config = config or FitConfig()
+    seed = config.seed
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= 2**32 - 1:
+        raise DataError(f"fit: seed must be an integer in [0, {2**32 - 1}], got {seed!r}")
     tree = tree or cmu_tree()
     if not trials:
         raise DataError("fit: no training trials given")

@@ -21,6 +21,16 @@ One frame, N particles, R annealing layers:
    dispersed with Σ_r.
 5. After the last layer, the final weights are w^β_R, normalised.
 
+A particle whose log-likelihood is not finite (NaN, ±inf) gets weight 0.  If
+no particle of a layer has a finite log-likelihood (an observation the model
+cannot weigh, e.g. a point at 1e30 mm), the layer falls back to **equal
+weights** rather than NaN, and says so in its info
+(``APFInfo.no_finite_likelihood``); :func:`hgp_ppl.estimate.estimate` warns,
+naming the frames.
+
+The options (:class:`APFConfig`) are checked when the sampler is configured:
+a bad value is a ValueError saying what was expected.
+
 Σ_r is Σ rescaled by the survival rates (Deutscher & Reid): with
 ``noise="cumulative"`` (default) Σ_r = Σ · α_0 ··· α_r, with ``noise="layer"``
 Σ_r = Σ · α_r.  Back-off never goes below a node the hierarchy does not mark
@@ -48,7 +58,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import base, resampling
+from . import _checks, base, resampling
+
+NOISE_SCHEDULES = ("cumulative", "layer")
 
 
 @dataclass(frozen=True)
@@ -65,16 +77,36 @@ class APFConfig:
     bisection_steps: int = 60
 
     def __post_init__(self):
-        if isinstance(self.survival_rate, list):
-            object.__setattr__(self, "survival_rate", tuple(self.survival_rate))
-        if isinstance(self.schedule, list):
-            object.__setattr__(self, "schedule", tuple(self.schedule))
+        """Check every option (ValueError saying what was expected) and normalise
+        lists to tuples and NumPy scalars to Python ones (the config is hashable)."""
+        def put(name, value):
+            object.__setattr__(self, name, value)
+
+        put("num_particles", _checks.integer("num_particles", self.num_particles, minimum=1))
+        put("num_layers", _checks.integer("num_layers", self.num_layers, minimum=1))
+        rate = self.survival_rate
+        if isinstance(rate, (list, tuple, np.ndarray)):
+            rates = tuple(_checks.real(f"survival_rate[{i}]", a, above=0, at_most=1) for i, a in enumerate(rate))
+            if len(rates) not in (1, self.num_layers):
+                raise ValueError(f"survival_rate has {len(rates)} entries for {self.num_layers} layers: "
+                                 "expected one value or one per layer")
+            put("survival_rate", rates)
+        else:
+            put("survival_rate", _checks.real("survival_rate", rate, above=0, at_most=1))
+        put("sigma", _checks.real("sigma", self.sigma, above=0))
+        if self.schedule is not None:
+            if not isinstance(self.schedule, (list, tuple, np.ndarray)):
+                raise ValueError(f"schedule must be a sequence of tree depths, one per layer, got {self.schedule!r}")
+            sched = tuple(_checks.integer(f"schedule[{i}]", d, minimum=0) for i, d in enumerate(self.schedule))
+            if len(sched) != self.num_layers:
+                raise ValueError(f"schedule has {len(sched)} entries for {self.num_layers} layers")
+            put("schedule", sched)
+        _checks.choice("resampling", self.resampling, resampling.SCHEMES)
+        _checks.choice("noise", self.noise, NOISE_SCHEDULES)
+        put("bisection_steps", _checks.integer("bisection_steps", self.bisection_steps, minimum=1))
 
     def survival_rates(self) -> np.ndarray:
-        a = np.broadcast_to(np.asarray(self.survival_rate, dtype=float), (self.num_layers,))
-        if np.any((a <= 0) | (a > 1)):
-            raise ValueError(f"survival rates must lie in (0, 1], got {self.survival_rate}")
-        return a
+        return np.broadcast_to(np.asarray(self.survival_rate, dtype=float), (self.num_layers,))
 
     def depths(self, num_levels: int) -> np.ndarray:
         """Depth searched at each layer: by default one level down per layer,
@@ -108,6 +140,7 @@ class APFInfo(NamedTuple):
     survival: jax.Array
     frontier: jax.Array  # (num_nodes,) bool: the nodes searched at this layer
     noise: jax.Array  # Σ_r applied after this layer
+    no_finite_likelihood: jax.Array  # bool: no particle's likelihood was finite; the weights fell back to equal
 
 
 # ---------------------------------------------------------------- operators
@@ -129,18 +162,38 @@ def gaussian(rng_key, values, sd):
     return jax.tree.unflatten(treedef, [v + sd * jax.random.normal(k, jnp.shape(v)) for v, k in zip(leaves, keys)])
 
 
+def _shifted(loglik):
+    """``loglik`` less its largest finite value, -inf where it is not finite
+    (0 everywhere when none is), and whether none is finite."""
+    finite = jnp.isfinite(loglik)
+    none = ~jnp.any(finite)
+    top = jnp.max(jnp.where(finite, loglik, -jnp.inf))
+    ll = jnp.where(finite, loglik - jnp.where(none, 0.0, top), -jnp.inf)
+    return jnp.where(none, 0.0, ll), none
+
+
+def tempered_weights(loglik, beta):
+    """Normalised weights ∝ exp(β · loglik), 0 where ``loglik`` is not finite,
+    and whether no particle's was finite (then the weights are equal, not NaN)."""
+    ll, none = _shifted(loglik)
+    lw = jnp.where(jnp.isfinite(ll), beta * ll, -jnp.inf)
+    w = jnp.exp(lw - jax.scipy.special.logsumexp(lw))
+    return w, none
+
+
 def bisect_beta(loglik, target_survival, steps: int = 60):
     """β such that ESS(exp(β · loglik)) / N ≈ target (ESS falls as β grows).
 
     Bisection in log β over [1e-9, 1e9]; if even the largest β keeps the
     survival rate above the target (all weights equal), that β is returned.
+    Particles whose log-likelihood is not finite have weight 0; if none is
+    finite the weights are equal whatever β (see :func:`tempered_weights`).
     """
     n = loglik.shape[0]
-    ll = jnp.where(jnp.isfinite(loglik), loglik, -1e30)
-    ll = ll - jnp.max(ll)
+    ll, _ = _shifted(loglik)
 
     def survival(log_beta):
-        lw = jnp.exp(log_beta) * ll
+        lw = jnp.where(jnp.isfinite(ll), jnp.exp(log_beta) * ll, -jnp.inf)
         ess = jnp.exp(2 * jax.scipy.special.logsumexp(lw) - jax.scipy.special.logsumexp(2 * lw))
         return ess / n
 
@@ -214,7 +267,8 @@ class Kernel:
         return h.walk(particles, comps, visit, {h.nodes[0]: jnp.asarray(False)}, batched=True)[0]
 
     def weigh(self, state: APFState, model):
-        """The layer's frontier, the descended particles, their weights w^β and β."""
+        """The layer's frontier, the descended particles, their weights w^β, β,
+        and whether no particle's likelihood was finite (then w is equal)."""
         h = base.as_hierarchy(model)
         cfg = self.config
         can = self._can_back_off(h, state.observation)
@@ -225,9 +279,8 @@ class Kernel:
             base.positions_of(h, eff), state.components)
         alphas = jnp.asarray(cfg.survival_rates())
         beta = bisect_beta(ll, alphas[state.layer], cfg.bisection_steps)
-        lw = beta * jnp.where(jnp.isfinite(ll), ll, -1e30)
-        w = jnp.exp(lw - jax.scipy.special.logsumexp(lw))
-        return can, in_f, eff, w, beta
+        w, none = tempered_weights(ll, beta)
+        return can, in_f, eff, w, beta, none
 
     def __call__(self, rng_key, state: APFState, model):
         """Weigh layer ``state.layer``, resample, and back off into the next layer."""
@@ -237,7 +290,7 @@ class Kernel:
         names = h.nodes
         root = names[0]
         k_res, k_noise, k_perm = jax.random.split(rng_key, 3)
-        can, in_f, eff, w, beta = self.weigh(state, model)
+        can, in_f, eff, w, beta, none = self.weigh(state, model)
         ess = 1.0 / jnp.sum(w**2)
         idx = self.resample(k_res, w, N)
         chosen = jax.tree.map(lambda v: v[idx], eff)
@@ -268,7 +321,7 @@ class Kernel:
         k_free = jax.random.fold_in(k_noise, len(names))
         for key, (name, free_sd) in zip(jax.random.split(k_free, max(1, len(free))), free.items()):
             new[name] = self.disperse(key, chosen[name], free_sd * jnp.sqrt(var / cfg.sigma))
-        info = APFInfo(beta, ess, ess / N, jnp.stack([in_f[n] for n in names]), var)
+        info = APFInfo(beta, ess, ess / N, jnp.stack([in_f[n] for n in names]), var, none)
         return APFState(new, comps, state.layer + 1, state.observation), info
 
 
@@ -280,12 +333,9 @@ def build_kernel(config: APFConfig | None = None, *, resample_fn: Callable | Non
     The operators (see the module docstring) default to the scheme named by
     ``config.resampling``, :func:`permute` (``config.crossover=False`` turns
     crossover off) and :func:`gaussian`."""
-    config = config or APFConfig(**options)
-    config.survival_rates(), config.noise_variances()  # bad values fail here, not inside jit
+    config = config or APFConfig(**options)  # bad values fail here (APFConfig checks them), not inside jit
     if resample_fn is None:
-        if config.resampling not in resampling.SCHEMES:
-            raise ValueError(f"resampling {config.resampling!r}: expected one of {', '.join(resampling.SCHEMES)}")
-        resample_fn = resampling.SCHEMES[config.resampling]
+        resample_fn = resampling.scheme(config.resampling)
     return Kernel(config, resample_fn, crossover_fn or permute, disperse_fn or gaussian)
 
 
@@ -295,12 +345,12 @@ def run(kernel: Kernel, model, rng_key, observation) -> base.Result:
     k0, k1 = jax.random.split(rng_key)
     state = init(k0, model, observation, cfg)
     state, infos = jax.lax.scan(lambda s, k: kernel(k, s, model), state, jax.random.split(k1, cfg.num_layers - 1))
-    _, in_f, eff, w, beta = kernel.weigh(state, model)
+    _, in_f, eff, w, beta, none = kernel.weigh(state, model)
     h = base.as_hierarchy(model)
     names = h.nodes
     eff = base.positions_of(h, eff)
     last = APFInfo(beta, 1.0 / jnp.sum(w**2), 1.0 / jnp.sum(w**2) / cfg.num_particles,
-                   jnp.stack([in_f[n] for n in names]), jnp.asarray(0.0, infos.noise.dtype))
+                   jnp.stack([in_f[n] for n in names]), jnp.asarray(0.0, infos.noise.dtype), none)
     info = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), infos, last)
     poses = base.decode_particles(model, eff, state.components)
     return base.Result(eff, w, poses, base.expected_pose(poses, w), info,
@@ -343,9 +393,6 @@ def make(model, config: APFConfig | None = None, *, resample_fn: Callable | None
     kernel = build_kernel(config, resample_fn=resample_fn, crossover_fn=crossover_fn, disperse_fn=disperse_fn,
                           **options)
     cfg = kernel.config
-    if cfg.num_particles < 1 or cfg.num_layers < 1:
-        raise ValueError(f"the APF needs at least 1 particle and 1 layer, got {cfg.num_particles} and "
-                         f"{cfg.num_layers}")
     model = base.as_argument(model)
 
     def run_frames(rng_keys, observations):

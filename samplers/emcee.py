@@ -31,6 +31,7 @@ Three layers: :func:`init`, :func:`build_kernel` and :func:`make`.
 
 from __future__ import annotations
 
+import weakref
 from functools import partial
 from typing import Any, NamedTuple
 
@@ -38,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import base
+from . import _checks, base
 
 # ---------------------------------------------------------------- flat positions
 
@@ -77,9 +78,41 @@ class Layout(NamedTuple):
         return jax.tree.unflatten(self.treedef, leaves)
 
 
+_LAYOUTS: dict = {}
+_LAYOUTS_BY_OBJECT = weakref.WeakKeyDictionary()
+
+
 def layout(target) -> Layout:
-    """The flat layout of ``target``'s positions (from one prior draw's shapes)."""
+    """The flat layout of ``target``'s positions (from one prior draw's shapes).
+
+    Finding it traces ``sample_prior`` (the whole tree walk), so it is cached:
+    for a PyTree target by its structure and leaf shapes (all a layout depends
+    on), for any other object by the object itself."""
+    leaves, treedef = jax.tree.flatten(target)
+    if len(leaves) == 1 and leaves[0] is target:
+        try:
+            return _LAYOUTS_BY_OBJECT[target]
+        except (KeyError, TypeError):
+            pass
+        lay = _find_layout(target)
+        try:
+            _LAYOUTS_BY_OBJECT[target] = lay
+        except TypeError:  # not weakly referable: no cache
+            pass
+        return lay
+    key = (treedef, tuple((jnp.shape(v), jnp.result_type(v)) for v in leaves))
+    if key not in _LAYOUTS:
+        _LAYOUTS[key] = _find_layout(target)
+    return _LAYOUTS[key]
+
+
+def _find_layout(target) -> Layout:
     return Layout.of(jax.eval_shape(base.component(target, 0).sample_prior, jax.random.PRNGKey(0)))
+
+
+@jax.jit
+def _prior_draws(target, keys):
+    return jax.vmap(base.resolve(target).sample_prior)(keys)
 
 
 @partial(jax.jit, static_argnums=0)
@@ -165,7 +198,7 @@ def init(rng_key, target, observation, *, num_walkers: int, activity: int | None
     tally = [0] if counter is None else counter
     for (a, _), key in zip(groups, jax.random.split(rng_key, len(groups))):
         comp = base.component(target, a)
-        draws = jax.vmap(comp.sample_prior)(jax.random.split(key, num_walkers))
+        draws = _prior_draws(base.as_argument(comp), jax.random.split(key, num_walkers))
         c = np.asarray(lay.flatten(draws), np.float64)
         if not emcee.ensemble.walkers_independent(c):
             raise ValueError(f"the {num_walkers} initial walkers of component {a} are not linearly independent")
@@ -227,19 +260,23 @@ def make(model, *, num_walkers: int | None = None, num_steps: int = 100, activit
     """emcee for the target ``model``.
 
     ``num_walkers``: walkers per ensemble (one ensemble per component when
-    ``activity`` is None), at least 2·D; default 4·D.  ``num_steps``: emcee
-    iterations.  ``activity``: the only component sampled (None: all).
+    ``activity`` is None), an integer at least 2·D; default 4·D.
+    ``num_steps``: emcee iterations, an integer at least 1.  ``activity``: the
+    only component sampled (None: all).  ``seed``: an integer in [0, 2³² − 1].
+    A bad value is a ValueError saying what was expected.
     """
     lay = layout(model)
     dim = lay.size
-    num_walkers = 4 * dim if num_walkers is None else int(num_walkers)
+    num_walkers = 4 * dim if num_walkers is None else _checks.integer("num_walkers", num_walkers, minimum=1)
     if num_walkers < 2 * dim:
         raise ValueError(
             f"too few walkers: {num_walkers} per ensemble, fewer than 2·D = {2 * dim} for the "
             f"{dim}-D position (emcee's red-blue moves need at least twice as many walkers as dimensions)")
-    if num_steps < 1:
-        raise ValueError(f"num_steps must be at least 1, got {num_steps}")
-    _groups(model, num_walkers, activity)  # a bad activity fails here
+    num_steps = _checks.integer("num_steps", num_steps, minimum=1)
+    seed = _checks.seed("seed", seed)
+    if activity is not None:
+        activity = _checks.integer("activity", activity, minimum=0)
+    _groups(model, num_walkers, activity)  # an activity out of range fails here
     kernel = build_kernel(moves=moves)
     decode = jax.jit(jax.vmap(lambda m, x, c: base.component(base.resolve(m), c).decode(x),
                               in_axes=(None, 0, 0)))

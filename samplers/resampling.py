@@ -1,6 +1,7 @@
 """Resampling schemes, one signature: ``(rng_key, weights, num_samples) -> indices``.
 
-``weights`` are normalised (they sum to one).  Each scheme is unbiased: the
+``weights`` are normalised (they sum to one; a sampler that cannot weigh
+its particles passes equal weights, never NaN).  Each scheme is unbiased: the
 expected number of copies of particle n is ``num_samples · weights[n]``.
 """
 
@@ -53,3 +54,10 @@ def residual(rng_key, weights, num_samples: int):
 
 
 SCHEMES = {"systematic": systematic, "multinomial": multinomial, "stratified": stratified, "residual": residual}
+
+
+def scheme(name: str):
+    """The scheme called ``name`` (one of :data:`SCHEMES`); ValueError naming them otherwise."""
+    if not isinstance(name, str) or name not in SCHEMES:
+        raise ValueError(f"resampling {name!r}: expected one of {', '.join(SCHEMES)}")
+    return SCHEMES[name]

@@ -36,6 +36,14 @@ random walk (its tempered log-density), once per Metropolis proposal and once
 for the new weights.  ``logdensity_evaluations`` = N · (num_mcmc_steps + 3) ·
 stages.
 
+A particle whose log-likelihood is not finite is given a log-likelihood of
+-1e30 (so it loses every comparison with a finite one); if none is finite,
+the weights stay equal (an observation the model cannot weigh).
+
+The options (:class:`SMCConfig`) are checked when it is built: a bad value
+is a ValueError saying what was expected, a budget smaller than one stage a
+:class:`samplers.base.BudgetError`.
+
 ``info`` (one row per possible stage, ``max_stages`` rows; ``active`` marks
 the stages that ran): the tempering λ reached, the ESS after reweighting, the
 random walk's acceptance rate, and the running log-evidence estimate
@@ -56,7 +64,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import base, resampling
+from . import _checks, base, resampling
 from .emcee import Layout
 
 TARGET_ACCEPTANCE = 0.234
@@ -88,26 +96,40 @@ class SMCConfig:
     budget: int | None = None  # at most this many log-likelihood evaluations (caps the stages)
     resampling: str = "systematic"
 
+    def __post_init__(self):
+        """Check every option (ValueError saying what was expected; a budget
+        smaller than one stage is a :class:`samplers.base.BudgetError`)."""
+        def put(name, value):
+            object.__setattr__(self, name, value)
+
+        put("num_particles", _checks.integer("num_particles", self.num_particles, minimum=1))
+        put("num_mcmc_steps", _checks.integer("num_mcmc_steps", self.num_mcmc_steps, minimum=1))
+        put("target_ess", _checks.real("target_ess", self.target_ess, above=0, below=1))
+        if self.activity is not None:
+            put("activity", _checks.integer("activity", self.activity, minimum=0))
+        if self.step_scale is not None:
+            put("step_scale", _checks.real("step_scale", self.step_scale, above=0))
+        put("max_stages", _checks.integer("max_stages", self.max_stages, minimum=1))
+        if self.budget is not None:
+            put("budget", _checks.integer("budget", self.budget, minimum=1))
+        _checks.choice("resampling", self.resampling, resampling.SCHEMES)
+        self.stage_cap()
+
     def stage_cap(self) -> int:
         """The most stages a run may take: ``max_stages``, or fewer to fit ``budget``."""
         per_stage = self.num_particles * (self.num_mcmc_steps + 3)
         if self.budget is None:
             return self.max_stages
         if self.budget < per_stage:
-            raise ValueError(
+            raise base.BudgetError(
                 f"budget {self.budget} is less than one stage: {self.num_particles} particles × "
                 f"({self.num_mcmc_steps} MCMC steps + 3) = {per_stage} log-likelihood evaluations")
         return min(self.max_stages, self.budget // per_stage)
 
     def validate(self, num_components: int) -> None:
+        """What depends on the target: the activity and the particles per component."""
         if self.activity is not None and not 0 <= int(self.activity) < num_components:
             raise ValueError(f"activity {self.activity} out of range: the target has {num_components} components")
-        if not 0 < self.target_ess < 1:
-            raise ValueError(f"target_ess must lie in (0, 1), got {self.target_ess}")
-        if self.max_stages < 1 or self.num_mcmc_steps < 1:
-            raise ValueError("max_stages and num_mcmc_steps must be at least 1")
-        if self.resampling not in resampling.SCHEMES:
-            raise ValueError(f"resampling {self.resampling!r}: expected one of {', '.join(resampling.SCHEMES)}")
         groups = num_components if self.activity is None else 1
         if self.num_particles < groups:
             raise ValueError(f"{self.num_particles} particles for {groups} components")
@@ -191,7 +213,7 @@ def build_kernel(config: SMCConfig):
 
     K = int(config.num_mcmc_steps)
     max_stages = config.stage_cap()
-    resample = resampling.SCHEMES[config.resampling]
+    resample = resampling.scheme(config.resampling)
 
     def proposal_factors(particles, w, lay, A):
         """Per component, the Cholesky factor of the weighted particle covariance, (A, D, D)."""
@@ -228,6 +250,10 @@ def build_kernel(config: SMCConfig):
         params = {"factor": (state.step_scale * proposal_factors(state.particles, state.weights, lay, A))[None]}
         target_lam = jnp.where(delta >= max_delta, 1.0, lam + delta)  # exactly 1 at the end
         new, info = kernel(rng_key, ts, K, target_lam, params)
+        # Renormalised: where every particle's log-likelihood is the floor of
+        # _finite (none finite), BlackJAX's logsumexp loses log N to round-off.
+        weights = new.weights / jnp.sum(new.weights)
+        new = new._replace(weights=weights)
         log_z = state.log_evidence + info.log_likelihood_increment
         ess = 1.0 / jnp.sum(new.weights**2)
         acc = jnp.mean(info.update_info.acceptance_rate)
@@ -327,7 +353,7 @@ def make(model, config: SMCConfig | None = None, **options) -> base.Sampler:
 
 def budget_options(model, *, particles=None, layers=None) -> dict:
     """The APF's particles × layers evaluations: as many particles, and that budget."""
-    n = particles or SMCConfig.num_particles
+    n = particles or 100  # the APF's default, so every sampler's default budget is the same
     return {"num_particles": int(n), "budget": int(n * (layers or 10))}
 
 

@@ -41,7 +41,7 @@ def walk35(data_dir):
     return load_trial("35_01", range(1, 358, 4), data_dir=data_dir)
 
 
-#: The two §5.1 training cycles (SPEC.md), 40 frames each.
+#: The two §5.1 training cycles (docs/reproduce-novel-pose.md), 40 frames each.
 TRAIN_SPECS = ("86_07:2052:2212:4", "91_26:1288:1448:4")
 
 

@@ -315,3 +315,123 @@ def test_non_cmu_ids_never_download(cmu_server):
         load_trial("99_straight_walk")
     assert cmu_server.requests == []
     assert _parts(cmu_server.cache) == []
+
+
+# ---------------------------------------------------------------- bad input: one-line DataErrors
+
+
+@pytest.mark.parametrize("kind", ["missing", "file"])
+def test_bad_data_dir_env_is_an_error_naming_it(tmp_path, no_network, monkeypatch, kind):
+    bad = tmp_path / "nowhere"
+    if kind == "file":
+        bad.write_text("")
+    monkeypatch.setenv("HGP_PPL_DATA_DIR", str(bad))
+    want = f"^HGP_PPL_DATA_DIR={bad}: " + ("no such directory$" if kind == "missing" else "not a directory$")
+    for call in (lambda: load_trial("35_01", [1]), lambda: load_skeleton("35"),
+                 lambda: find_file("35", "35_01.amc")):
+        with pytest.raises(DataError, match=want):
+            call()
+    assert not (tmp_path / "cache").exists()
+    # A per-call data_dir= is checked the same way, and the CLI's --data-dir too.
+    with pytest.raises(DataError, match=f"^data_dir={bad}: "):
+        load_trial("35_01", [1], data_dir=bad)
+    from hgp_ppl.cli_util import existing_dir
+
+    with pytest.raises(Exception, match=f"^{bad}: (no such|not a) directory$"):
+        existing_dir(str(bad))
+
+
+def test_empty_data_dir_env_means_none(tmp_path, no_network, monkeypatch):
+    monkeypatch.setenv("HGP_PPL_DATA_DIR", "")
+    cached = tmp_path / "cache" / "99"
+    cached.mkdir(parents=True)
+    (cached / "99.asf").write_text(synthetic_asf())
+    assert load_skeleton("99").path == str(cached / "99.asf")
+
+
+@pytest.mark.parametrize("frames, match", [
+    ("1:5", r"not a string; for START:STOP:STEP text use parse_frames\('1:5'\)"),
+    (b"1:5", "not a string"),
+    (5, "not a single int"),
+    ([2.9], r"2\.9 \(float\) is not a frame number"),
+    ([2.0], r"2\.0 \(float\) is not a frame number"),
+    ([float("nan")], r"nan \(float\) is not a frame number"),
+    ([True], r"True \(bool\) is not a frame number"),
+    ([np.True_], "is not a frame number"),
+    ([1, -1], "-1 is not a frame number; AMC frame numbers are integers from 0 up"),
+    ([[1, 2]], "is not a frame number"),
+    (["1"], "is not a frame number"),
+])
+def test_frames_must_be_integers(data_dir, frames, match):
+    with pytest.raises(DataError, match=match) as err:
+        load_trial("35_01", frames, data_dir=data_dir)
+    assert "expected" in str(err.value) or "from 0 up" in str(err.value)
+
+
+def test_frames_accepts_integer_iterables(data_dir):
+    for frames in ([3, 1], (3, 1), np.array([3, 1]), [np.int32(3), np.uint8(1)], (n for n in (3, 1)),
+                   range(3, 0, -2)):
+        assert list(load_trial("35_01", frames, data_dir=data_dir).frame_numbers) == [3, 1]
+    # A huge range fails fast on the frames the file lacks (no list of 10**12 numbers).
+    with pytest.raises(DataError, match=r"35_01\.amc: frame number\(s\) 359, 360, .* \.\.\. not in the file"):
+        load_trial("35_01", range(1, 10**12), data_dir=data_dir)
+
+
+@pytest.mark.parametrize("bad", ["35_01\n", "35_01/../../x", "../35_01", "35_..", "35_01\x00", "35_a\\b",
+                                 "\u0663\u0665_01", "35_\u0660\u0661", " 35_01", 3501])
+def test_trial_ids_stay_inside_data_dir_and_cache(tmp_path, no_network, bad):
+    with pytest.raises(DataError, match="^trial id "):
+        load_trial(bad)
+    assert not (tmp_path / "cache").exists()
+
+
+def test_find_file_stays_inside_data_dir_and_cache(tmp_path, no_network):
+    inside = tmp_path / "data" / "35"
+    inside.mkdir(parents=True)
+    (tmp_path / "secret.asf").write_text(synthetic_asf())
+    for subject, name in [("..", "secret.asf"), ("35", "../../secret.asf"), ("35/..", "x.asf"),
+                          ("35", ".hidden"), ("35", ""), ("", "35.asf"), ("\u00b2", "x.asf")]:
+        with pytest.raises(DataError, match="expected a"):
+            find_file(subject, name, data_dir_override=tmp_path / "data")
+    with pytest.raises(DataError, match="^subject '\u00b2': expected a CMU subject number"):
+        load_skeleton("\u00b2")
+    assert not (tmp_path / "cache").exists()
+
+
+def test_data_dir_entries_that_are_not_files(tmp_path, no_network, monkeypatch):
+    (tmp_path / "d" / "35" / "35.asf").mkdir(parents=True)  # a folder where the ASF should be
+    with pytest.raises(DataError, match=r"35/35\.asf \(in the data directory\): not a regular file$"):
+        load_trial("35_01", [1], data_dir=tmp_path / "d")
+    with pytest.raises(DataError, match=r"35\.asf: not a regular file$"):
+        load_skeleton(str(tmp_path / "d" / "35" / "35.asf"))
+    (tmp_path / "e").mkdir()
+    (tmp_path / "e" / "35").write_text("")  # a file where the subject's folder should be
+    with pytest.raises(DataError, match="a folder on its way is a file"):
+        load_skeleton("35", data_dir=tmp_path / "e")
+    assert not (tmp_path / "cache").exists()
+
+
+def test_unreadable_subject_folder(tmp_path, no_network, monkeypatch):
+    locked = tmp_path / "d" / "35"
+    locked.mkdir(parents=True)
+    real_stat = Path.stat
+
+    def stat(self, *args, **kwargs):  # as if `chmod 000 d/35` (root ignores modes, so fake it)
+        if self.parent == locked:
+            raise PermissionError(13, "Permission denied", str(self))
+        return real_stat(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "stat", stat)
+    with pytest.raises(DataError, match=r"35\.asf \(in the data directory\): cannot access it \(Permission denied\)"):
+        load_skeleton("35", data_dir=tmp_path / "d")
+
+
+@pytest.mark.parametrize("text", ["--1:5", "\u00b2:5", "1:\u0665", "1:5:", None, 15])
+def test_parse_frames_hostile_text(text):
+    with pytest.raises(DataError, match="START:STOP"):
+        parse_frames(text)
+
+
+def test_parse_trial_spec_needs_text():
+    with pytest.raises(DataError, match="trial spec"):
+        parse_trial_spec(None)

@@ -1,4 +1,4 @@
-"""Forward kinematics against an independent NumPy reference of SPEC.md's formula."""
+"""Forward kinematics against an independent NumPy reference of the Acclaim formula (docs/skeletons.md)."""
 
 import jax
 import numpy as np
@@ -34,7 +34,7 @@ def euler(values_deg, axes):
 
 
 def reference_positions(skel, channels_by_bone, root_values):
-    """R_b = R_p C_b M_b C_bᵀ, end_b = start_b + R_b d_b l_b (SPEC.md), in mm."""
+    """R_b = R_p C_b M_b C_bᵀ, end_b = start_b + R_b d_b l_b (docs/skeletons.md), in mm."""
     mm = 25.4 / skel.length_unit
     order = skel.root_order
     t = np.array([root_values[order.index(c)] for c in ("tx", "ty", "tz")]) * mm

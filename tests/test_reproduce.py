@@ -112,3 +112,22 @@ def test_reproduce_cli_passes_the_parsed_test_spec_through(monkeypatch, capsys):
     assert cli.main(["reproduce", "novel-pose", "--test", "35_01:1:358:24", "--seeds", "1", "--quiet"]) == 0
     assert calls[0]["test"] == ("35_01", range(1, 358, 24))
     assert "fake: train 86_07; test t" in capsys.readouterr().out
+
+
+def test_training_seeds_pool_runs_and_report_their_spread(tmp_path, data_dir, monkeypatch):
+    """Two training seeds give two models (different trained latents) and a
+    summary whose per-training-seed means average to the overall mean."""
+    monkeypatch.setenv("HGP_PPL_CACHE_DIR", str(tmp_path / "cache"))
+    out = novel_pose(data_dir=data_dir, test="35_01:1:358:60", seeds=1, particles=16, layers=3, progress=False,
+                     fit_config=FitConfig(iterations=20), gpdm_config=GPDMConfig(iterations=20), training_seeds=2)
+    assert out["protocol"]["training_seeds"] == 2
+    for m in ("hgplvm_apf", "gpdm_apf"):
+        r = out["methods"][m]
+        assert r["training_seeds"] == [0, 1] and len(r["optimistic_error_mm_per_seed"]) == 2
+        per = r["optimistic_error_mm_per_training_seed"]
+        assert np.mean(per) == pytest.approx(r["optimistic_error_mm"], rel=1e-9)
+        assert r["optimistic_error_mm_sd_training"] == pytest.approx(np.std(per, ddof=1), rel=1e-9)
+    h = out["methods"]["hgplvm_apf"]["optimistic_error_mm_per_training_seed"]
+    assert h[0] != h[1]  # another initialisation, another model, another answer
+    assert "spread over the 2 training seeds" in format_table(out)
+    assert len(list((tmp_path / "cache" / "models").glob("hgplvm-*.npz"))) == 2

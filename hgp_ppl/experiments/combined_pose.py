@@ -18,12 +18,12 @@ from ..observation import Orthographic2D
 from ..pose import LEAF_BONES
 from .protocol import CAMERA, COMBINED_POSE, NINE_POINTS, WAVE_DONOR, marker_mask, trained_models, trial_spec
 from .report import monocular_plots
-from .runner import ERRORS, StageTimes, run_and_summarise
+from .runner import ERRORS, StageTimes, run_over_training_seeds
 
 
 def combined_pose(*, data_dir=None, test=None, seeds: int = 5, particles: int = 100,
                   layers: int = 10, noise_mm: float = 10.0, plots_dir=None, progress=True, use_cache=True,
-                  fit_config=None, gpdm_config=None) -> dict:
+                  fit_config=None, gpdm_config=None, training_seeds: int = 1) -> dict:
     """§5.2 analogue: walking whilst waving, from 9 points in 2D; returns the JSON-ready result.
 
     ``test``: the walk as a trial spec (text or a parsed ``(name, frames)`` pair;
@@ -32,9 +32,9 @@ def combined_pose(*, data_dir=None, test=None, seeds: int = 5, particles: int = 
     protocol = dataclasses.replace(COMBINED_POSE, test=spec.text, seeds=seeds, particles=particles,
                                    layers=layers)
     times = StageTimes()
-    hg, gp, trials, cached = trained_models(protocol, data_dir=data_dir, progress=progress,
-                                            use_cache=use_cache, times=times, fit_config=fit_config,
-                                            gpdm_config=gpdm_config)
+    first = trained_models(protocol, data_dir=data_dir, progress=progress, use_cache=use_cache, times=times,
+                           fit_config=fit_config, gpdm_config=gpdm_config)
+    hg, _, trials, cached = first
     skeleton = trials[0].skeleton
     walk = load_trial(spec.name, spec.frames, skeleton=skeleton, data_dir=data_dir)
     donor = trial_spec(WAVE_DONOR)
@@ -43,11 +43,14 @@ def combined_pose(*, data_dir=None, test=None, seeds: int = 5, particles: int = 
     masks = np.tile(marker_mask(visible=NINE_POINTS), (len(trial), 1))
     cam = Orthographic2D(sigma_mm=noise_mm)
     seed_list = list(range(seeds))
-    runs, methods = run_and_summarise({"hgplvm_apf": (hg, cam, None), "gpdm_apf": (gp, cam, None)}, trial,
-                                      masks, seed_list, particles, layers, progress, times, noise_mm)
+    runs, methods = run_over_training_seeds(
+        protocol, lambda m: {"hgplvm_apf": (m.hgplvm, cam, None), "gpdm_apf": (m.gpdm, cam, None)}, trial, masks,
+        seed_list, particles, layers, progress, times, training_seeds=training_seeds, first=first,
+        noise_mm=noise_mm, data_dir=data_dir, use_cache=use_cache, fit_config=fit_config, gpdm_config=gpdm_config)
     result = {
         "protocol": {**dataclasses.asdict(protocol), "wave_donor": WAVE_DONOR, "observed": list(NINE_POINTS),
-                     "camera": CAMERA, "noise_mm": noise_mm, "models_from_cache": cached},
+                     "camera": CAMERA, "noise_mm": noise_mm, "training_seeds": training_seeds,
+                     "models_from_cache": cached},
         "methods": methods,
         "highlights": {
             "waving (left) arm 3D error, optimistic / weighted / expected (mm)": {

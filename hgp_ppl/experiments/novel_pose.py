@@ -13,12 +13,12 @@ import dataclasses
 from ..data import load_trial
 from .protocol import NOVEL_POSE, PAPER_NOVEL_POSE, trained_models, trial_spec
 from .report import novel_pose_plots, reference_errors
-from .runner import StageTimes, run_and_summarise
+from .runner import StageTimes, run_over_training_seeds
 
 
 def novel_pose(*, data_dir=None, test=None, seeds: int = 5, particles: int = 100,
                layers: int = 10, plots_dir=None, progress=True, use_cache=True, fit_config=None,
-               gpdm_config=None) -> dict:
+               gpdm_config=None, training_seeds: int = 1) -> dict:
     """§5.1: the whole reproduction; returns the JSON-ready result.
 
     ``test``: the test frames as a trial spec (text or a parsed ``(name, frames)``
@@ -26,17 +26,19 @@ def novel_pose(*, data_dir=None, test=None, seeds: int = 5, particles: int = 100
     spec = trial_spec(test or NOVEL_POSE.test)
     protocol = dataclasses.replace(NOVEL_POSE, test=spec.text, seeds=seeds, particles=particles, layers=layers)
     times = StageTimes()
-    hg, gp, trials, cached = trained_models(protocol, data_dir=data_dir, progress=progress,
-                                            use_cache=use_cache, times=times, fit_config=fit_config,
-                                            gpdm_config=gpdm_config)
+    first = trained_models(protocol, data_dir=data_dir, progress=progress, use_cache=use_cache, times=times,
+                           fit_config=fit_config, gpdm_config=gpdm_config)
+    hg, _, trials, cached = first
     test_trial = load_trial(spec.name, spec.frames, skeleton=trials[0].skeleton, data_dir=data_dir)
     seed_list = list(range(seeds))
-    runs, methods = run_and_summarise({"hgplvm_apf": (hg, "3d", None), "gpdm_apf": (gp, "3d", None)},
-                                      test_trial, None, seed_list, particles, layers, progress, times)
+    runs, methods = run_over_training_seeds(
+        protocol, lambda m: {"hgplvm_apf": (m.hgplvm, "3d", None), "gpdm_apf": (m.gpdm, "3d", None)},
+        test_trial, None, seed_list, particles, layers, progress, times, training_seeds=training_seeds,
+        first=first, data_dir=data_dir, use_cache=use_cache, fit_config=fit_config, gpdm_config=gpdm_config)
     refs = reference_errors(hg, test_trial)
     result = {
         "protocol": {**dataclasses.asdict(protocol), "apf": {"survival_rate": 0.5, "sigma": 0.25},
-                     "models_from_cache": cached},
+                     "training_seeds": training_seeds, "models_from_cache": cached},
         "methods": methods,
         "paper": PAPER_NOVEL_POSE,
         "references": refs,

@@ -18,12 +18,12 @@ from ..kinematics import MARKER_NAMES
 from ..observation import Orthographic2D
 from .protocol import CAMERA, OCCLUSION, RIGHT_ARM, TRUNCATE_MM, marker_mask, trained_models, trial_spec
 from .report import monocular_plots
-from .runner import ERRORS, StageTimes, run_and_summarise
+from .runner import ERRORS, StageTimes, run_over_training_seeds
 
 
 def occlusion(*, data_dir=None, test=None, seeds: int = 5, particles: int = 100,
               layers: int = 10, noise_mm: float = 10.0, plots_dir=None, progress=True, use_cache=True,
-              fit_config=None, gpdm_config=None) -> dict:
+              fit_config=None, gpdm_config=None, training_seeds: int = 1) -> dict:
     """§5.3 analogue: occluded right arm, right knee lost in the second half;
     returns the JSON-ready result.
 
@@ -32,9 +32,9 @@ def occlusion(*, data_dir=None, test=None, seeds: int = 5, particles: int = 100,
     spec = trial_spec(test or OCCLUSION.test)
     protocol = dataclasses.replace(OCCLUSION, test=spec.text, seeds=seeds, particles=particles, layers=layers)
     times = StageTimes()
-    hg, _, trials, cached = trained_models(protocol, data_dir=data_dir, progress=progress,
-                                           use_cache=use_cache, times=times, fit_config=fit_config,
-                                           gpdm_config=gpdm_config)
+    first = trained_models(protocol, data_dir=data_dir, progress=progress, use_cache=use_cache, times=times,
+                           fit_config=fit_config, gpdm_config=gpdm_config)
+    hg, _, trials, cached = first
     trial = load_trial(spec.name, spec.frames, skeleton=trials[0].skeleton, data_dir=data_dir)
     n = len(trial)
     masks = np.tile(marker_mask(missing=RIGHT_ARM), (n, 1))
@@ -43,9 +43,11 @@ def occlusion(*, data_dir=None, test=None, seeds: int = 5, particles: int = 100,
     masks[lost, knee] = 0.0
     cam = Orthographic2D(sigma_mm=noise_mm, truncate_mm=TRUNCATE_MM)
     seed_list = list(range(seeds))
-    runs, methods = run_and_summarise(
-        {"hgplvm_apf": (hg, cam, None), "hgplvm_apf_flat": (hg, cam, {"respect_missing": False})},
-        trial, masks, seed_list, particles, layers, progress, times, noise_mm)
+    runs, methods = run_over_training_seeds(
+        protocol, lambda m: {"hgplvm_apf": (m.hgplvm, cam, None),
+                             "hgplvm_apf_flat": (m.hgplvm, cam, {"respect_missing": False})},
+        trial, masks, seed_list, particles, layers, progress, times, training_seeds=training_seeds, first=first,
+        noise_mm=noise_mm, data_dir=data_dir, use_cache=use_cache, fit_config=fit_config, gpdm_config=gpdm_config)
     knee_err = {}
     for m, rs in runs.items():
         per_seed = []
@@ -56,7 +58,7 @@ def occlusion(*, data_dir=None, test=None, seeds: int = 5, particles: int = 100,
     result = {
         "protocol": {**dataclasses.asdict(protocol), "right_knee_lost_from_frame": int(trial.frame_numbers[n // 2]),
                      "truncate_mm": TRUNCATE_MM, "noise_mm": noise_mm, "camera": CAMERA,
-                     "models_from_cache": cached},
+                     "training_seeds": training_seeds, "models_from_cache": cached},
         "methods": methods,
         "highlights": {
             "occluded right arm 3D error, optimistic / weighted / expected (mm)": {

@@ -8,7 +8,9 @@ every experiment and report reads them from one place.
 Trained models are cached under ``cache_dir()/models`` by a content hash:
 the training files' bytes, the specs, the training configuration, the package
 version and the source of the training code, so a rerun skips training and a
-change to any of them retrains.
+change to any of them retrains.  Entries are written atomically (a whole file
+or none); a damaged entry is a cache miss (a warning, then retraining), and a
+cache that cannot be written is a warning, not a lost result.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import dataclasses
 import hashlib
 import importlib.util
 import json
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +29,7 @@ import numpy as np
 
 from .. import __version__
 from ..data import cache_dir, parse_trial_spec
-from ..errors import DataError
+from ..errors import DataError, ParseError
 from ..kinematics import MARKER_NAMES
 from .runner import StageTimes
 
@@ -55,7 +58,7 @@ PAPER_NOVEL_POSE = {
     "hgplvm_apf": {"optimistic_error_mm": 52.6, "weighted_error_mm": 62.0},
     "gpdm_apf": {"optimistic_error_mm": 92.7, "weighted_error_mm": 93.3},
 }
-#: Sanity references measured on the §5.1 frames (SPEC/issue): nearest single
+#: Sanity references measured on the §5.1 frames (the protocol's statement): nearest single
 #: training frame, and each of the six leaves choosing its own nearest frame.
 REFERENCES_NOVEL_POSE = {"nearest_training_frame_mm": 83.0, "nearest_frame_per_leaf_mm": 42.8}
 
@@ -147,6 +150,10 @@ def _hash(protocol: Protocol, trials, extra: dict) -> str:
     return h.hexdigest()[:20]
 
 
+def _warn(message: str) -> None:
+    print(f"hgp-ppl: warning: {message}", file=sys.stderr)
+
+
 class TrainedModels(NamedTuple):
     """What :func:`trained_models` returns."""
 
@@ -175,10 +182,14 @@ def trained_models(protocol: Protocol, *, data_dir=None, progress=True, use_cach
     h_path, g_path = folder / f"hgplvm-{key}.npz", folder / f"gpdm-{key}.npz"
     if use_cache and h_path.is_file() and g_path.is_file():
         start = time.perf_counter()
-        hg = HGPLVM.load(h_path)
-        gpdms, skeleton = load_gpdms(g_path)
-        times.add("load cached models", start)
-        return TrainedModels(hg, GPDMModel(gpdms, skeleton), trials, True)
+        try:
+            hg = HGPLVM.load(h_path)
+            gpdms, skeleton = load_gpdms(g_path)
+        except ParseError as err:  # a damaged entry is a miss: retrain and replace it
+            _warn(f"ignoring a damaged cached model ({' '.join(str(err).split())}); retraining")
+        else:
+            times.add("load cached models", start)
+            return TrainedModels(hg, GPDMModel(gpdms, skeleton), trials, True)
     start = time.perf_counter()
     hg = HGPLVM(fit(trials, config=fit_config, progress=progress), trials[0].skeleton)
     times.add("train H-GPLVM", start)
@@ -186,7 +197,12 @@ def trained_models(protocol: Protocol, *, data_dir=None, progress=True, use_cach
     gpdms = [fit_gpdm(t, gpdm_config) for t in trials]
     times.add("train GPDMs", start)
     if use_cache:
-        folder.mkdir(parents=True, exist_ok=True)
-        hg.save(h_path, extra={"train": list(protocol.train)})
-        save_gpdms(g_path, gpdms, trials[0].skeleton)
+        # Each entry is written atomically (a complete file or none); a cache that
+        # cannot be written costs the next run a retraining, not this run its result.
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            hg.save(h_path, extra={"train": list(protocol.train)})
+            save_gpdms(g_path, gpdms, trials[0].skeleton)
+        except OSError as err:
+            _warn(f"could not cache the trained models in {folder} ({err.strerror or err}); continuing")
     return TrainedModels(hg, GPDMModel(gpdms, trials[0].skeleton), trials, False)

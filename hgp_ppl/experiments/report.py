@@ -45,7 +45,16 @@ def format_table(result: dict) -> str:
                      f"nearest frame per leaf {refs['nearest_frame_per_leaf_mm']:.1f} mm "
                      f"(stated: {refs['stated']['nearest_training_frame_mm']} / "
                      f"{refs['stated']['nearest_frame_per_leaf_mm']})")
-    lines.append("mean ± sd over seeds " + ", ".join(map(str, first["seeds"])) + "; stage wall times:")
+    k = len(first.get("training_seeds", [0]))
+    if k > 1:
+        lines.append(f"spread over the {k} training seeds (sd of each training seed's mean over APF seeds, mm):")
+        for key, r in result["methods"].items():
+            lines.append(f"  {METHOD_LABELS.get(key, key):<22}" + "".join(
+                f"{r[e + '_sd_training']:>20.1f}" for e in ERRORS))
+    over = "seeds " + ", ".join(map(str, first["seeds"]))
+    if k > 1:
+        over = f"{k} training seeds × APF {over}"
+    lines.append(f"mean ± sd over {over}; stage wall times:")
     for stage, sec in result["stage_seconds"].items():
         lines.append(f"  {stage:<52} {sec:8.1f} s")
     return "\n".join(lines)

@@ -3,13 +3,16 @@
 :func:`run_methods` runs each method (a model, its observation model and
 sampler options) over every seed on one test trial with the APF, compiling
 once per method; :func:`summarise` averages a method's runs into the JSON the
-experiments report.
+experiments report.  :func:`run_over_training_seeds` repeats that for models
+trained from several training seeds (the initialisation jitter), so a result's
+spread covers training as well as search: 300 L-BFGS iterations of an objective
+that does not converge amplify tiny differences, between seeds as between CPUs.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -47,14 +50,22 @@ def run_methods(methods: dict, trial, masks, seeds, particles, layers, progress,
     return runs
 
 
-def summarise(runs: list[Estimate], seeds: list[int]) -> dict:
-    """Per-method JSON: the ``estimate`` shape averaged over seeds, plus ``*_sd``."""
+def summarise(runs: list[Estimate], seeds: list[int], training_seeds: int = 1) -> dict:
+    """Per-method JSON: the ``estimate`` shape averaged over all runs (training
+    seed by APF seed, in that order), plus ``*_sd`` (over all runs),
+    ``*_per_seed`` (every run), ``*_per_training_seed`` (each training seed's
+    mean over APF seeds) and ``*_sd_training`` (the spread of those means)."""
+    if len(runs) != training_seeds * len(seeds):
+        raise ValueError(f"{len(runs)} runs for {training_seeds} training seeds × {len(seeds)} seeds")
     out = runs[0].to_json()
     for key in ERRORS:
         means = [float(np.mean(getattr(r, key))) for r in runs]
         out[key] = float(np.mean(means))
         out[f"{key}_sd"] = float(np.std(means, ddof=1)) if len(means) > 1 else 0.0
         out[f"{key}_per_seed"] = means
+        by_training = np.reshape(means, (training_seeds, len(seeds))).mean(1)
+        out[f"{key}_per_training_seed"] = by_training.tolist()
+        out[f"{key}_sd_training"] = float(np.std(by_training, ddof=1)) if training_seeds > 1 else 0.0
         out["per_frame"][key] = np.mean([getattr(r, key) for r in runs], axis=0).tolist()
     for part in out.get("parts", {}):
         for key in ERRORS:
@@ -63,14 +74,37 @@ def summarise(runs: list[Estimate], seeds: list[int]) -> dict:
         for key in ERRORS:
             out["reprojection_error_mm"][key] = float(np.mean([np.mean(r.reprojection[key]) for r in runs]))
     out["seeds"] = list(seeds)
+    out["training_seeds"] = list(range(training_seeds))
     out["logdensity_evaluations"] = int(np.mean([r.logdensity_evaluations for r in runs]))
     out["seconds"] = float(np.mean([r.seconds for r in runs]))
     out["compile_seconds"] = float(runs[0].compile_seconds)
     return out
 
 
-def run_and_summarise(methods: dict, trial, masks, seeds, particles, layers, progress, times,
-                      noise_mm=None) -> tuple[dict, dict]:
-    """:func:`run_methods`, then :func:`summarise` each method: ``(runs, summaries)``."""
-    runs = run_methods(methods, trial, masks, seeds, particles, layers, progress, times, noise_mm)
-    return runs, {m: summarise(rs, seeds) for m, rs in runs.items()}
+def run_over_training_seeds(protocol, methods_for, trial, masks, seeds, particles, layers, progress, times, *,
+                            training_seeds: int = 1, first=None, noise_mm=None, data_dir=None, use_cache=True,
+                            fit_config=None, gpdm_config=None) -> tuple[dict, dict]:
+    """:func:`run_methods` for the models of each training seed t = 0..K−1 (the
+    training configurations' seeds plus t), pooled: ``(runs, summaries)``.
+
+    ``methods_for(models)`` gives the methods for one :class:`TrainedModels`;
+    ``first``: the models of training seed 0 if the caller has them already."""
+    from ..gpdm import GPDMConfig
+    from ..training import FitConfig
+    from .protocol import trained_models
+
+    if training_seeds < 1:
+        raise ValueError(f"training_seeds must be at least 1, got {training_seeds}")
+    fit_config, gpdm_config = fit_config or FitConfig(), gpdm_config or GPDMConfig()
+    runs: dict = {}
+    for t in range(training_seeds):
+        if t == 0 and first is not None:
+            models = first
+        else:
+            models = trained_models(protocol, data_dir=data_dir, progress=progress, use_cache=use_cache,
+                                    times=times, fit_config=replace(fit_config, seed=fit_config.seed + t),
+                                    gpdm_config=replace(gpdm_config, seed=gpdm_config.seed + t))
+        for label, rs in run_methods(methods_for(models), trial, masks, seeds, particles, layers, progress, times,
+                                     noise_mm).items():
+            runs.setdefault(label, []).extend(rs)
+    return runs, {m: summarise(rs, seeds, training_seeds) for m, rs in runs.items()}
