@@ -33,10 +33,11 @@ from .data import Trial
 from .errors import DataError
 from .gp import JITTER, LOG_2PI, log_marginal_likelihood, posterior, predict, stack_posteriors
 from .kernels import RBFBiasParams, rbf
-from .kinematics import MARKER_NAMES, build_markers, markers
+from .kinematics import MARKER_NAMES, build_markers
 from .observation import Markers3D
 from .optimise import minimise
 from .pose import pose_layout
+from .pytree_model import PyTreeModel
 from .state import GPDMConfig, TrainedGPDM
 from .training import pca_embed
 
@@ -107,7 +108,7 @@ def fit_gpdm(trial: Trial, config: GPDMConfig | None = None) -> TrainedGPDM:
 
 
 @jax.tree_util.register_pytree_node_class
-class GPDMModel:
+class GPDMModel(PyTreeModel):
     """One GPDM per activity: a mixture target plus a one-node hierarchy.
 
     A position is ``{"root": (2,)}`` (plus the observation model's free
@@ -120,6 +121,7 @@ class GPDMModel:
 
     _LEAVES = ("posterior", "root_latents_all", "root_activity_all", "kinematics", "observation_model")
     _STATIC = ("kinematic_index", "num_kinematic_channels", "pose_dim")
+    _HOST = ("_gpdms", "_skeleton", "_layout")
     nodes = ("root",)
     node_names = nodes
     root = "root"
@@ -146,25 +148,6 @@ class GPDMModel:
         self.kinematic_index = tuple(layout.kinematic_index)
         self.num_kinematic_channels = int(layout.num_kinematic_channels)
         self.pose_dim = int(layout.dim)
-
-    def tree_flatten(self):
-        return tuple(getattr(self, k) for k in self._LEAVES), tuple(getattr(self, k) for k in self._STATIC)
-
-    @classmethod
-    def tree_unflatten(cls, static, leaves):
-        self = object.__new__(cls)
-        for k, v in zip(cls._LEAVES, leaves):
-            setattr(self, k, v)
-        for k, v in zip(cls._STATIC, static):
-            setattr(self, k, v)
-        self._gpdms = self._skeleton = self._layout = None
-        return self
-
-    def _host(self, value, what):
-        if value is None:
-            raise AttributeError(f"this GPDMModel was rebuilt from its PyTree leaves (e.g. inside jit) and has "
-                                 f"no {what}: use the model you built or loaded")
-        return value
 
     @property
     def gpdms(self) -> list[TrainedGPDM]:
@@ -197,13 +180,6 @@ class GPDMModel:
     @property
     def free_parameters(self) -> dict:
         return dict(self.observation_model.free_parameters)
-
-    def with_observation_model(self, observation_model) -> GPDMModel:
-        import copy
-
-        other = copy.copy(self)
-        other.observation_model = observation_model
-        return other
 
     # ------------------------------------------------------------ hierarchy (one node)
 
@@ -258,11 +234,6 @@ class GPDMModel:
         mu, _ = predict(post, position["root"])
         return mu
 
-    def markers(self, pose):
-        pose = jnp.asarray(pose)
-        channels = jnp.zeros(pose.shape[:-1] + (self.num_kinematic_channels,), pose.dtype)
-        channels = channels.at[..., np.asarray(self.kinematic_index)].set(pose)
-        return markers(self.kinematics, channels)
 
 
 @jax.tree_util.register_pytree_node_class

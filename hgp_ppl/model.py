@@ -32,8 +32,6 @@ PyTree: a model rebuilt from its leaves (inside ``jit``) has none.
 
 from __future__ import annotations
 
-import copy
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -41,9 +39,10 @@ import numpy as np
 from .acclaim import Skeleton
 from .gp import Posterior, posterior, predict, stack_posteriors
 from .kernels import RBFBiasParams
-from .kinematics import MARKER_NAMES, build_markers, markers
+from .kinematics import MARKER_NAMES, build_markers
 from .observation import Markers3D, Observation
 from .pose import markers_moved_by, pose_layout
+from .pytree_model import PyTreeModel
 from .state import TrainedHGPLVM
 
 LOG_2PI = float(np.log(2 * np.pi))
@@ -84,13 +83,14 @@ def node_posteriors(tr: TrainedHGPLVM) -> tuple[dict, Posterior]:
 
 
 @jax.tree_util.register_pytree_node_class
-class HGPLVM:
+class HGPLVM(PyTreeModel):
     """A trained H-GPLVM bound to a skeleton and an observation model."""
 
     _LEAVES = ("posteriors", "root_posterior", "root_mask", "root_count", "root_latents_all",
                "root_activity_all", "kinematics", "observation_model", "root_bandwidth")
     _STATIC = ("tree", "leaf_channels", "slices", "node_markers", "kinematic_index", "num_kinematic_channels",
                "pose_dim")
+    _HOST = ("_trained", "_skeleton", "_layout")
 
     def __init__(self, trained: TrainedHGPLVM, skeleton: Skeleton, *, observation_model=None,
                  root_bandwidth: float = 0.5):
@@ -138,25 +138,6 @@ class HGPLVM:
 
     # ------------------------------------------------------------ PyTree
 
-    def tree_flatten(self):
-        return tuple(getattr(self, k) for k in self._LEAVES), tuple(getattr(self, k) for k in self._STATIC)
-
-    @classmethod
-    def tree_unflatten(cls, static, leaves):
-        self = object.__new__(cls)
-        for k, v in zip(cls._LEAVES, leaves):
-            setattr(self, k, v)
-        for k, v in zip(cls._STATIC, static):
-            setattr(self, k, v)
-        self._trained = self._skeleton = self._layout = None
-        return self
-
-    def _host(self, value, what):
-        if value is None:
-            raise AttributeError(f"this HGPLVM was rebuilt from its PyTree leaves (e.g. inside jit) and has no "
-                                 f"{what}: use the model you built or loaded")
-        return value
-
     @property
     def trained(self) -> TrainedHGPLVM:
         """The training record (latents, kernels, poses, activities): host side only."""
@@ -169,12 +150,6 @@ class HGPLVM:
     @property
     def layout(self):
         return self._host(self._layout, "pose layout")
-
-    def with_observation_model(self, observation_model) -> HGPLVM:
-        """The same trained model with another observation model (shares arrays)."""
-        other = copy.copy(self)
-        other.observation_model = observation_model
-        return other
 
     # ------------------------------------------------------------ files
 
@@ -395,13 +370,6 @@ class HGPLVM:
             mu, _ = self.pose_conditional(leaf, position[leaf])
             pose = pose.at[np.asarray(channels)].set(mu)
         return pose
-
-    def markers(self, pose):
-        """The shared kinematics: pose (50,) -> 15 markers (15, 3) in mm, zero root."""
-        pose = jnp.asarray(pose)
-        channels = jnp.zeros(pose.shape[:-1] + (self.num_kinematic_channels,), pose.dtype)
-        channels = channels.at[..., np.asarray(self.kinematic_index)].set(pose)
-        return markers(self.kinematics, channels)
 
     def log_likelihood(self, position: dict, observation: Observation):
         """log p(observation | position): decode, kinematics, observation model."""

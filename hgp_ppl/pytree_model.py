@@ -1,0 +1,57 @@
+"""What the H-GPLVM and the GPDM baseline share as registered PyTrees.
+
+A model's arrays are PyTree leaves (``_LEAVES``) and its structure static
+(``_STATIC``), so it can be passed into jitted functions and one compilation
+serves every model of the same shapes.  Its host-side record (``_HOST``: the
+training record, the skeleton, the pose layout) is not part of the PyTree: a
+model rebuilt from its leaves (inside ``jit``) has none, and asking for it says
+so.  Subclasses register themselves with ``jax.tree_util.register_pytree_node_class``.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import jax.numpy as jnp
+import numpy as np
+
+from .kinematics import markers
+
+
+class PyTreeModel:
+    _LEAVES: tuple[str, ...] = ()
+    _STATIC: tuple[str, ...] = ()
+    _HOST: tuple[str, ...] = ()
+
+    def tree_flatten(self):
+        return tuple(getattr(self, k) for k in self._LEAVES), tuple(getattr(self, k) for k in self._STATIC)
+
+    @classmethod
+    def tree_unflatten(cls, static, leaves):
+        self = object.__new__(cls)
+        for k, v in zip(cls._LEAVES, leaves):
+            setattr(self, k, v)
+        for k, v in zip(cls._STATIC, static):
+            setattr(self, k, v)
+        for k in cls._HOST:
+            setattr(self, k, None)
+        return self
+
+    def _host(self, value, what):
+        if value is None:
+            raise AttributeError(f"this {type(self).__name__} was rebuilt from its PyTree leaves (e.g. inside jit) "
+                                 f"and has no {what}: use the model you built or loaded")
+        return value
+
+    def with_observation_model(self, observation_model):
+        """The same trained model with another observation model (shares arrays)."""
+        other = copy.copy(self)
+        other.observation_model = observation_model
+        return other
+
+    def markers(self, pose):
+        """The shared kinematics: pose (50,) -> 15 markers (15, 3) in mm, zero root."""
+        pose = jnp.asarray(pose)
+        channels = jnp.zeros(pose.shape[:-1] + (self.num_kinematic_channels,), pose.dtype)
+        channels = channels.at[..., np.asarray(self.kinematic_index)].set(pose)
+        return markers(self.kinematics, channels)
