@@ -83,5 +83,37 @@ class _Switch:
         return getattr(self.part, name)
 
 
+class ShiftToy:
+    """A target whose position is a dict: the Gaussian toy's point ``x`` plus a
+    scalar ``shift`` of its first coordinate, with its own prior N(0, 9).  The
+    point seen is (x0 + shift, x1) + N(0, 0.25 I), so the posterior is Gaussian
+    over (x0, x1, shift), in closed form (:meth:`posterior_moments`)."""
+
+    prior_var, shift_var, lik_var = 4.0, 9.0, 0.25
+
+    def sample_prior(self, rng_key):
+        kx, ks = jax.random.split(rng_key)
+        return {"x": np.sqrt(self.prior_var) * jax.random.normal(kx, (2,)),
+                "shift": np.sqrt(self.shift_var) * jax.random.normal(ks, ())}
+
+    def log_prior(self, p):
+        return (-0.5 * jnp.sum(p["x"] ** 2) / self.prior_var - jnp.log(2 * jnp.pi * self.prior_var)
+                - 0.5 * p["shift"] ** 2 / self.shift_var - 0.5 * jnp.log(2 * jnp.pi * self.shift_var))
+
+    def log_likelihood(self, p, observation):
+        seen = p["x"].at[0].add(p["shift"])
+        return -0.5 * jnp.sum((seen - observation.points[0]) ** 2) / self.lik_var
+
+    def decode(self, p):
+        return p["x"]
+
+    def posterior_moments(self, point):
+        """Mean and covariance over (x0, x1, shift)."""
+        A = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
+        precision = np.diag([1 / self.prior_var, 1 / self.prior_var, 1 / self.shift_var]) + A.T @ A / self.lik_var
+        cov = np.linalg.inv(precision)
+        return cov @ (A.T @ np.asarray(point) / self.lik_var), cov
+
+
 def toy_observation(point):
     return ToyObservation(jnp.asarray(point, jnp.float32)[None, :], jnp.ones(1))
