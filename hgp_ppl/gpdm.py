@@ -31,7 +31,7 @@ import numpy as np
 from .acclaim import Skeleton
 from .data import Trial
 from .errors import DataError
-from .gp import JITTER, LOG_2PI, log_marginal_likelihood, posterior, predict, stack_posteriors
+from .gp import JITTER, LOG_2PI, posterior, predict, stack_posteriors
 from .kernels import RBFBiasParams, rbf
 from .kinematics import MARKER_NAMES, build_markers
 from .observation import Markers3D
@@ -39,7 +39,7 @@ from .optimise import minimise
 from .pose import pose_layout
 from .pytree_model import PyTreeModel
 from .state import GPDMConfig, TrainedGPDM
-from .training import pca_embed
+from .training import gaussian_columns_log_density, gp_log_marginal_likelihood, pca_embed
 
 DYNAMICS_NOISE = 1e-2  # fixed white noise of the dynamics GP (latents have unit scale)
 
@@ -56,14 +56,11 @@ def gpdm_negative_log_posterior(params, Y):
     # shrinks the latents until they collapse.
     obs_p = obs_p._replace(log_inverse_width=jnp.zeros_like(obs_p.log_inverse_width))
     n = Y.shape[0]
-    q = X.shape[1]
-    lp = log_marginal_likelihood(obs_p, X, Y)  # observation GP
-    # Dynamics GP on x_t -> x_{t+1}, plus x_1 ~ N(0, I).
+    lp = gp_log_marginal_likelihood(obs_p, X, Y)  # observation GP
+    # Dynamics GP on x_t -> x_{t+1} (without its constant), plus x_1 ~ N(0, I).
     Xin, Xout = X[:-1], X[1:]
     Kx = _dynamics_kernel(dyn_p, Xin, Xin) + (DYNAMICS_NOISE + JITTER) * jnp.eye(n - 1)
-    Lx = jnp.linalg.cholesky(Kx)
-    ax = jax.scipy.linalg.cho_solve((Lx, True), Xout)
-    lp += -0.5 * jnp.sum(Xout * ax) - q * jnp.sum(jnp.log(jnp.diag(Lx)))
+    lp += gaussian_columns_log_density(Kx, Xout)
     lp -= 0.5 * jnp.sum(X[0] ** 2)  # x_1 ~ N(0, I)
     # Wang et al.'s 1/θ priors on the positive parameters are flat in log θ,
     # the parameterisation used here: nothing to add.
@@ -75,9 +72,9 @@ def _unflatten(flat, n: int, q: int = 2):
     return X, RBFBiasParams(*flat[n * q : n * q + 4]), flat[n * q + 4 : n * q + 8]
 
 
-@jax.jit
 def _value_and_grad(flat, Y):
-    """Objective and gradient on the flat parameter vector (one compilation per data shape)."""
+    """Objective and gradient on the flat parameter vector (compiled inside the
+    optimiser, once per data shape: activities of equal length share it)."""
     return jax.value_and_grad(lambda v: gpdm_negative_log_posterior(_unflatten(v, Y.shape[0]), Y))(flat)
 
 
@@ -95,16 +92,16 @@ def fit_gpdm(trial: Trial, config: GPDMConfig | None = None) -> TrainedGPDM:
     obs0 = RBFBiasParams(*np.log([1.0, 1.0, 0.1, 1e-2]))
     dyn0 = np.log([1.0, 1.0, 0.1, 1e-2])
     flat0 = np.concatenate([X0.ravel(), np.asarray(obs0), dyn0])
-    with jax.enable_x64(True):
-        Yj = jnp.asarray(Y)
-        # Only maxiter is set: the GPDM trains with SciPy's default L-BFGS-B tolerances.
-        x, history, _ = minimise(lambda v: _value_and_grad(v, Yj), flat0, iterations=config.iterations,
-                                 name_for_errors=f"GPDM training on {trial.name}")
-        X, obs_p, dyn_p = jax.tree.map(lambda v: np.asarray(v, np.float64),
-                                       _unflatten(jnp.asarray(x), Y.shape[0]))
-        obs_p = obs_p._replace(log_inverse_width=np.zeros_like(obs_p.log_inverse_width))
-    return TrainedGPDM(trial.name, np.asarray(trial.frame_numbers), poses, mean, sd, X,
-                       RBFBiasParams(*obs_p), dyn_p, history)
+    # Only the iteration limit is set: the GPDM trains with SciPy's default
+    # L-BFGS-B tolerances and memory, as it did when SciPy ran it.
+    result = minimise(_value_and_grad, flat0, args=(Y,), iterations=config.iterations,
+                      name_for_errors=f"GPDM training on {trial.name}")
+    n = Y.shape[0]
+    X = result.x[: 2 * n].reshape(n, 2)
+    obs_p = RBFBiasParams(*result.x[2 * n : 2 * n + 4])._replace(log_inverse_width=np.float64(0.0))
+    dyn_p = result.x[2 * n + 4 : 2 * n + 8]
+    return TrainedGPDM(trial.name, np.asarray(trial.frame_numbers), poses, mean, sd, X, obs_p, dyn_p,
+                       result.history, stats=result.stats)
 
 
 @jax.tree_util.register_pytree_node_class

@@ -15,6 +15,29 @@ import numpy as np
 from .hierarchy import TreeSpec
 from .kernels import RBFBiasParams
 
+# ---------------------------------------------------------------- how a fit went
+
+
+@dataclass(frozen=True)
+class FitStats:
+    """How one training run went: what ``hgp-ppl train --json`` writes.
+
+    Not part of a model file: a loaded model has ``stats`` None.
+    ``fit_seconds`` excludes compilation, which is ``compile_seconds``.
+    """
+
+    iterations: int  # L-BFGS iterations done
+    objective: float  # final objective (negative log posterior)
+    fit_seconds: float
+    compile_seconds: float
+    converged: bool  # stopped by the tolerance before the iteration limit
+
+    def to_json(self) -> dict:
+        return {"iterations": int(self.iterations), "objective": float(self.objective),
+                "fit_seconds": float(self.fit_seconds), "compile_seconds": float(self.compile_seconds),
+                "converged": bool(self.converged)}
+
+
 # ---------------------------------------------------------------- H-GPLVM
 
 
@@ -65,6 +88,7 @@ class TrainedHGPLVM:
     # The objective (negative log posterior) at the start, then after each iteration.
     objective: np.ndarray = field(default_factory=lambda: np.zeros(0))
     converged: bool = False
+    stats: FitStats | None = None  # set by training, not saved
 
 
 # ---------------------------------------------------------------- GPDM
@@ -87,3 +111,4 @@ class TrainedGPDM:
     observation_kernel: RBFBiasParams  # log-parameters; the inverse width is fixed at 1 (log 0)
     dynamics_kernel: np.ndarray  # log [rbf var, rbf inverse width, linear var, unused]
     objective: np.ndarray = field(default_factory=lambda: np.zeros(0))  # after each iteration
+    stats: FitStats | None = None  # set by training, not saved

@@ -14,11 +14,20 @@ paper is silent:
   white ``dynamics_noise``);
 - PCA initialisation: every latent space is the first ``q`` principal
   components of its outputs, scaled to unit variance (GPmat's ``ppcaEmbed``);
-- then all latents and kernel parameters are optimised jointly with L-BFGS,
-  in float64 (SciPy's L-BFGS-B on a jitted objective and gradient).
+- then all latents and kernel parameters are optimised jointly with L-BFGS
+  (:func:`hgp_ppl.optimise.minimise`: SciPy's L-BFGS-B algorithm, compiled
+  whole by JAX) in float64.
+
+The objective's gradient is written out per GP node
+(:func:`gp_log_marginal_likelihood`) rather than differentiated through the
+Cholesky factorisation: the same numbers up to rounding, fewer triangular
+solves, which is where training spends its time.
 """
 
 from __future__ import annotations
+
+import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +35,7 @@ import numpy as np
 
 from .data import Trial
 from .errors import DataError
-from .gp import log_marginal_likelihood
+from .gp import LOG_2PI, gram
 from .hierarchy import TreeSpec, cmu_tree
 from .kernels import RBFBiasParams, periodic_rbf
 from .optimise import minimise
@@ -99,8 +108,9 @@ def fit(
     """Train an H-GPLVM with one root per trial (activity) in ``trials``.
 
     All trials must be rendered on the same skeleton.  ``callback(iteration,
-    objective)`` is called after every chunk of iterations.  Deterministic
-    given ``config.seed``.
+    objective)`` is called every ``config.chunk`` iterations, and after the
+    last one.  Deterministic given ``config.seed`` (on one machine and library
+    version).  The result's ``stats`` say how long compiling and fitting took.
     """
     config = config or FitConfig()
     seed = config.seed
@@ -136,7 +146,7 @@ def fit(
     root_kernels = [inner for _ in activities]
 
     with jax.enable_x64(True):
-        history, converged, (latents, roots, kernels, root_kernels) = _optimise(
+        result, (latents, roots, kernels, root_kernels) = _optimise(
             tree, config, activities, leaf_Y, latents, roots, kernels, root_kernels, progress, callback
         )
     return TrainedHGPLVM(
@@ -151,8 +161,9 @@ def fit(
         kernels=kernels,
         root_kernels=root_kernels,
         config=config,
-        objective=history,
-        converged=converged,
+        objective=result.history,
+        converged=result.stats.converged,
+        stats=result.stats,
     )
 
 
@@ -165,6 +176,41 @@ def load_training_trials(specs, *, skeleton="35", data_dir=None) -> list[Trial]:
         name, frames = parse_trial_spec(spec)
         trials.append(load_trial(name, frames, skeleton=skeleton, data_dir=data_dir))
     return trials
+
+
+@jax.custom_vjp
+def gaussian_columns_log_density(K, Y):
+    """Σ_d log N(Y[:, d] | 0, K) without its constant −(N D / 2) log 2π.
+
+    Computed as :func:`hgp_ppl.gp.log_marginal_likelihood` does (Cholesky
+    factor, ``cho_solve``), with the gradient written out."""
+    return _log_density_forward(K, Y)[0]
+
+
+def _log_density_forward(K, Y):
+    L = jnp.linalg.cholesky(K)
+    alpha = jax.scipy.linalg.cho_solve((L, True), Y)
+    return -0.5 * jnp.sum(Y * alpha) - Y.shape[1] * jnp.sum(jnp.log(jnp.diag(L))), (L, alpha)
+
+
+def _log_density_backward(residuals, ct):
+    # d/dK = (α αᵀ − D K⁻¹) / 2 and d/dY = −α, with K⁻¹ = L⁻ᵀ L⁻¹: one triangular
+    # solve and one product, where differentiating through the factorisation
+    # takes several solves with N right-hand sides, the bulk of training's time.
+    L, alpha = residuals
+    W = jax.scipy.linalg.solve_triangular(L, jnp.eye(L.shape[0], dtype=L.dtype), lower=True)
+    G = 0.5 * (alpha @ alpha.T - alpha.shape[1] * (W.T @ W))
+    return ct * 0.5 * (G + G.T), -ct * alpha
+
+
+gaussian_columns_log_density.defvjp(_log_density_forward, _log_density_backward)
+
+
+def gp_log_marginal_likelihood(params: RBFBiasParams, X, Y):
+    """log p(Y | X) of one GP node, :func:`hgp_ppl.gp.log_marginal_likelihood`
+    with the gradient of :func:`gaussian_columns_log_density`."""
+    n, d = Y.shape
+    return gaussian_columns_log_density(gram(params, X), Y) - 0.5 * n * d * LOG_2PI
 
 
 def inner_kernel(p: RBFBiasParams, config: FitConfig, log=jnp.log) -> RBFBiasParams:
@@ -201,45 +247,70 @@ def negative_log_posterior(params, *, tree: TreeSpec, config: FitConfig, activit
         else:
             Y = jnp.concatenate([latents[c] for c in tree.children(name)], axis=1)
             Y, p = Y - Y.mean(0), inner_kernel(kernels[name], config)
-        total = total + log_marginal_likelihood(p, latents[name], Y)
+        total = total + gp_log_marginal_likelihood(p, latents[name], Y)
     Yroot = jnp.concatenate([latents[c] for c in tree.children(tree.root)], axis=1)
     for a, act in enumerate(activities):
         lo, hi = act.rows
         Y = Yroot[lo:hi] - Yroot[lo:hi].mean(0)
         X = roots[a]
-        total = total + log_marginal_likelihood(inner_kernel(root_kernels[a], config), X, Y)
+        total = total + gp_log_marginal_likelihood(inner_kernel(root_kernels[a], config), X, Y)
         L = dyn_chol[a]
         alpha = jax.scipy.linalg.cho_solve((L, True), X)
         total = total - 0.5 * jnp.sum(X * alpha) - X.shape[1] * jnp.sum(jnp.log(jnp.diag(L)))
     return -total
 
 
+def _flatten(params):
+    """``params`` (a PyTree of arrays) as one float64 vector, and the inverse.
+
+    The layout of :func:`jax.flatten_util.ravel_pytree`, built in NumPy: the
+    inverse slices a traced vector inside the objective, and a NumPy one after
+    training without compiling a slice per parameter block."""
+    leaves, treedef = jax.tree.flatten(params)
+    leaves = [np.asarray(v, dtype=np.float64) for v in leaves]
+    ends = np.cumsum([v.size for v in leaves])
+    flat = np.concatenate([v.ravel() for v in leaves])
+
+    def unravel(vector):
+        return treedef.unflatten([vector[end - v.size : end].reshape(v.shape) for v, end in zip(leaves, ends)])
+
+    return flat, unravel
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))  # one compilation, not one per operation
+def _dynamics_cholesky(sizes: tuple[int, ...], variance: float, inverse_width: float, noise: float):
+    """Cholesky factors of the roots' dynamics prior covariances, one per activity size."""
+    config = FitConfig(dynamics_variance=variance, dynamics_inverse_width=inverse_width, dynamics_noise=noise)
+    return [jnp.linalg.cholesky(dynamics_covariance(n, config)) for n in sizes]
+
+
 def _optimise(tree, config, activities, leaf_Y, latents, roots, kernels, root_kernels, progress, callback):
-    """L-BFGS (:func:`~hgp_ppl.optimise.minimise`) on the jitted float64 objective and gradient."""
-    from jax.flatten_util import ravel_pytree
+    """L-BFGS (:func:`~hgp_ppl.optimise.minimise`, compiled whole) on the float64 objective."""
+    leaf_Y = {k: np.asarray(v, dtype=np.float64) for k, v in leaf_Y.items()}
+    dyn_chol = _dynamics_cholesky(tuple(a.rows[1] - a.rows[0] for a in activities), config.dynamics_variance,
+                                  config.dynamics_inverse_width, config.dynamics_noise)
+    flat0, unravel = _flatten((latents, roots, kernels, root_kernels))
 
-    as64 = lambda tree_: jax.tree.map(lambda v: jnp.asarray(v, jnp.float64), tree_)
-    leaf_Y = as64(leaf_Y)
-    dyn_chol = [jnp.linalg.cholesky(dynamics_covariance(a.rows[1] - a.rows[0], config)) for a in activities]
-    flat0, unravel = ravel_pytree(as64((latents, roots, kernels, root_kernels)))
-
-    @jax.jit
-    def value_and_grad(flat):
+    # The data travel as arguments of the compiled loop, not as constants folded into it.
+    def value_and_grad(flat, leaf_Y, dyn_chol):
         f = lambda v: negative_log_posterior(unravel(v), tree=tree, config=config,
                                              activities=activities, leaf_Y=leaf_Y, dyn_chol=dyn_chol)
         return jax.value_and_grad(f)(flat)
 
-    x, history, converged = minimise(
-        value_and_grad, flat0, iterations=config.iterations, tolerance=config.tolerance, gtol=1e-8, maxcor=20,
-        record_initial=True, progress=progress, desc="training H-GPLVM", chunk=config.chunk,
-        callback=callback, name_for_errors="training",
+    result = minimise(
+        value_and_grad, flat0, args=(leaf_Y, dyn_chol), iterations=config.iterations,
+        tolerance=config.tolerance, gtol=1e-8, memory=20, record_initial=True, progress=progress,
+        desc="training H-GPLVM", chunk=config.chunk, callback=callback, name_for_errors="training",
         hint="; try a larger inner_noise or fewer iterations",
+        # Fits of the same tree, activity sizes and objective settings (training
+        # seeds, say) share one compilation; seed, iteration count and initial
+        # values do not enter the compiled objective.
+        cache_key=("H-GPLVM", tree, tuple(a.rows for a in activities),
+                   dataclasses.replace(config, seed=0, iterations=0, init_jitter=0.0, leaf_noise_init=0.0)),
     )
-    params = unravel(jnp.asarray(x))
-    to_np = lambda tree_: jax.tree.map(lambda v: np.asarray(v, np.float64), tree_)
-    latents, roots, kernels, root_kernels = to_np(params)
+    latents, roots, kernels, root_kernels = jax.tree.map(np.array, unravel(result.x))  # copies, not views
     # Saved kernels are full RBFBiasParams, the inner ones with their fixed bias and noise.
     kernels = {n: RBFBiasParams(*k) if tree.is_leaf(n) else inner_kernel(k, config, _log)
                for n, k in kernels.items()}
     root_kernels = [inner_kernel(k, config, _log) for k in root_kernels]
-    return history, converged, (latents, list(roots), kernels, root_kernels)
+    return result, (latents, list(roots), kernels, root_kernels)
