@@ -10,27 +10,33 @@ add the row; shared options and error handling live in :mod:`hgp_ppl.cli_util`.
     rotation included), as JSON or CSV.
 
 Bad input exits with status 2 and one line on stderr; see :mod:`hgp_ppl.cli_util`.
+
+Startup is kept short: this module imports no NumPy, JAX, SciPy or Matplotlib
+(``hgp-ppl --help`` and argument errors answer in a tenth of a second instead of
+two); each ``run_NAME`` imports what it needs.  JAX's persistent compilation
+cache is on unless ``--compilation-cache off`` (:mod:`hgp_ppl.compilation_cache`).
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
+import os
 import sys
+import time
 from collections.abc import Callable, Sequence
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
-import jax
-import numpy as np
-
-from . import __version__, kinematics
-from .acclaim import Motion, Skeleton, parse_amc, parse_asf
+from . import __version__
 from .cli_util import (
     PROG,
     ArgumentParser,
     UsageError,
+    add_compilation_cache,
     add_data_dir,
     check_cli_output,
     frames_arg,
+    is_stdout,
     load_trial_spec,
     output_stream,
     report,
@@ -38,10 +44,23 @@ from .cli_util import (
     run_guarded,
     seed_arg,
     trial_spec_arg,
+    use_compilation_cache,
 )
+from .compilation_cache import prefer_fast_compilation
 from .files import check_output_dir, dumps_json
-from .pose import motion_channels, motion_root
-from .training import FitConfig
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from .acclaim import Motion, Skeleton
+
+#: ``hgp-ppl train --iterations`` default: ``FitConfig.iterations``, written out
+#: so that ``--help`` needs no JAX (a test checks the two agree).
+DEFAULT_ITERATIONS = 300
+
+#: ``hgp-ppl reproduce`` choices: the keys of :data:`hgp_ppl.experiments.EXPERIMENTS`,
+#: written out so that ``--help`` imports no experiment (a test checks the two agree).
+REPRODUCE_EXPERIMENTS = ("novel-pose", "combined-pose", "occlusion")
 
 
 class Command(NamedTuple):
@@ -52,17 +71,29 @@ class Command(NamedTuple):
 
 # ---------------------------------------------------------------- markers
 
-#: Markers of a batch of frames: (kin, channels (F, C), root (F, R)) -> (F, 15, 3) mm.
-_markers_batch = jax.jit(jax.vmap(kinematics.markers, in_axes=(None, 0, 0)))
+@functools.cache
+def _markers_batch():
+    """Markers of a batch of frames: (kin, channels (F, C), root (F, R)) -> (F, 15, 3) mm
+    (jitted on first use: building it imports JAX)."""
+    import jax
+
+    from . import kinematics
+
+    return jax.jit(jax.vmap(kinematics.markers, in_axes=(None, 0, 0)))
 
 
 def render_markers(skeleton: Skeleton, motion: Motion) -> np.ndarray:
     """The 15 markers (frames, 15, 3) in mm of every frame of ``motion`` on
     ``skeleton``, root translation and rotation included."""
+    import numpy as np
+
+    from . import kinematics
+    from .pose import motion_channels, motion_root
+
     kin = kinematics.build_markers(skeleton)
     channels = motion_channels(skeleton, motion)
     root = motion_root(skeleton, motion)
-    return np.asarray(_markers_batch(kin, channels, root), dtype=np.float64)
+    return np.asarray(_markers_batch()(kin, channels, root), dtype=np.float64)
 
 
 def configure_markers(p: argparse.ArgumentParser) -> None:
@@ -88,6 +119,11 @@ def configure_markers(p: argparse.ArgumentParser) -> None:
 
 
 def run_markers(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from . import kinematics
+    from .acclaim import parse_amc, parse_asf
+
     check_cli_output(args.out, "--out", args.asf, args.amc, args.skeleton, make_parents=True)
     source = parse_asf(args.asf)
     motion = parse_amc(args.amc, source)
@@ -124,38 +160,71 @@ def configure_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--skeleton", default="35", metavar="ASF|SUBJECT",
                    help="render every trial on this skeleton (default 35, as the paper)")
     p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.npz, no pickle)")
-    p.add_argument("--iterations", type=int, default=FitConfig.iterations,
-                   help=f"L-BFGS iterations (default {FitConfig.iterations})")
+    p.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS,
+                   help=f"L-BFGS iterations (default {DEFAULT_ITERATIONS})")
     p.add_argument("--seed", type=seed_arg, default=0,
                    help="seed of the initialisation jitter, 0 to 2^32-1 (default 0)")
+    p.add_argument("--json", metavar="FILE",
+                   help="write how the fit went here: {iterations, objective, fit_seconds, compile_seconds, "
+                   "converged}")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_data_dir(p)
 
 
+def fit_stats_json(trained, seconds: float) -> dict:
+    """``hgp-ppl train --json``: ``trained.stats`` (:class:`hgp_ppl.state.FitStats`)
+    as JSON, or, while training does not record it, the same keys from the
+    objective trace, with ``seconds`` (measured around the fit) as ``fit_seconds``
+    and no compilation time told apart."""
+    stats = getattr(trained, "stats", None)
+    if stats is not None:
+        return stats.to_json()
+    # Fallback until fit() sets trained.stats (issue 11, the training rewrite): drop it then.
+    return {"iterations": len(trained.objective) - 1, "objective": float(trained.objective[-1]),
+            "fit_seconds": float(seconds), "compile_seconds": 0.0, "converged": bool(trained.converged)}
+
+
 def run_train(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from .experiments.protocol import trial_spec
     from .model import HGPLVM
     from .training import FitConfig, fit
 
+    prog = f"{PROG} train"
     if args.iterations < 1:
-        raise UsageError("--iterations must be at least 1", prog=f"{PROG} train")
+        raise UsageError("--iterations must be at least 1", prog=prog)
+    if not is_stdout(args.json) and _same_path(args.json, args.out):
+        raise UsageError("--json and --out name the same file", prog=prog)
     check_cli_output(args.out, "--out", args.skeleton, make_parents=False)  # before any work
+    check_cli_output(args.json, "--json", args.skeleton)
     skeleton = resolve_skeleton(args.skeleton, data_dir=args.data_dir)
     trials = [load_trial_spec(spec, skeleton=skeleton, data_dir=args.data_dir) for spec in args.train]
     inputs = [skeleton.path, *(p for t in trials for p in (t.motion.path, t.source_skeleton.path))]
     check_cli_output(args.out, "--out", *inputs, make_parents=False)  # nor any input file it read
+    check_cli_output(args.json, "--json", *inputs)
+    start = time.perf_counter()
     trained = fit(trials, config=FitConfig(iterations=args.iterations, seed=args.seed),
                   progress=not args.quiet)
+    stats = fit_stats_json(trained, time.perf_counter() - start)
     model = HGPLVM(trained, skeleton)
     err = np.asarray(model.reconstruction_error_mm())
     specs = [trial_spec(spec).text for spec in args.train]
     model.save(args.out, extra={"train": specs})
+    if args.json is not None:
+        text = dumps_json(stats, args.json)  # strict JSON, like every --json
+        with output_stream(args.json) as fh:
+            fh.write(text)
     print(f"trained on {', '.join(specs)} ({trained.poses.shape[0]} frames, {len(trials)} roots)")
     print(f"final objective: {trained.objective[-1]:.6g} after {len(trained.objective) - 1} iterations"
           f"{' (converged)' if trained.converged else ''}")
     print(f"training reconstruction error: {err.mean():.2f} mm mean, {err.max():.2f} mm max")
     print(f"model written to {args.out}")
     return 0
+
+
+def _same_path(a, b) -> bool:
+    return os.path.realpath(os.fspath(a)) == os.path.realpath(os.fspath(b))
 
 
 # ---------------------------------------------------------------- estimate
@@ -229,9 +298,7 @@ def run_estimate(args: argparse.Namespace) -> int:
 
 
 def configure_reproduce(p: argparse.ArgumentParser) -> None:
-    from .experiments import EXPERIMENTS
-
-    p.add_argument("experiment", choices=tuple(EXPERIMENTS),
+    p.add_argument("experiment", choices=REPRODUCE_EXPERIMENTS,
                    help="novel-pose: §5.1, novel poses from 3D mocap; combined-pose: §5.2, walking whilst "
                    "waving from 9 points in 2D; occlusion: §5.3, occluded right arm and lost knee in 2D")
     p.add_argument("--test", type=trial_spec_arg, metavar="TRIAL:START:STOP:STEP",
@@ -291,10 +358,12 @@ COMMANDS: dict[str, Command] = {
 def build_parser() -> ArgumentParser:
     parser = ArgumentParser(prog=PROG, description="3D human pose estimation with the hierarchical GP-LVM.")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    add_compilation_cache(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, cmd in COMMANDS.items():
         p = sub.add_parser(name, help=cmd.help, description=cmd.help)
         cmd.configure(p)
+        add_compilation_cache(p, after_command=True)
         p.set_defaults(_run=cmd.run, _prog=f"{PROG} {name}")
     return parser
 
@@ -308,6 +377,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return report(err.prog, err)
     except SystemExit as done:  # --help, --version
         return done.code if isinstance(done.code, int) else (0 if done.code is None else 2)
+    prefer_fast_compilation()  # before JAX starts its backend: XLA reads its flags once
+    use_compilation_cache(args)
     return run_guarded(args._run, args, prog=args._prog)
 
 

@@ -12,6 +12,9 @@
   (:func:`trial_spec_arg`), both ``START <= n < STOP``.
 * A skeleton is given as a CMU subject id (``35``) or a path to an ASF
   (:func:`resolve_skeleton`).
+* ``--compilation-cache DIR|off`` (:func:`add_compilation_cache`, before or
+  after the subcommand) moves or turns off JAX's persistent compilation cache
+  (:mod:`hgp_ppl.compilation_cache`); a folder it cannot use is a warning line.
 """
 
 from __future__ import annotations
@@ -22,12 +25,17 @@ import os
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
-from .acclaim import Skeleton, parse_asf
-from .data import Trial, load_skeleton, load_trial, parse_frames, parse_trial_spec
+# Only light modules at import time: ``hgp-ppl --help`` and argument errors must
+# not pay for NumPy and JAX (about a second and a half); the data readers are
+# imported where they are used.
 from .errors import DataError, ParseError
 from .files import atomic_write, check_output
+
+if TYPE_CHECKING:
+    from .acclaim import Skeleton
+    from .data import Trial
 
 PROG = "hgp-ppl"
 EXIT_OK = 0
@@ -86,25 +94,28 @@ def run_guarded(fn: Callable[[argparse.Namespace], int | None], args: argparse.N
 # ---------------------------------------------------------------- argument types
 
 
-def _typed(parse: Callable[[str], object]) -> Callable[[str], object]:
-    """An argparse ``type=`` from a parser raising DataError: argparse then
-    reports our message, not a generic "invalid value"."""
+def _typed(name: str) -> Callable[[str], object]:
+    """An argparse ``type=`` from the parser ``name`` of :mod:`hgp_ppl.data`
+    (imported on first use), raising DataError: argparse then reports our
+    message, not a generic "invalid value"."""
 
     def convert(text: str):
+        from . import data
+
         try:
-            return parse(text)
+            return getattr(data, name)(text)
         except (DataError, ParseError) as err:
             raise argparse.ArgumentTypeError(one_line(err)) from None
 
-    convert.__name__ = getattr(parse, "__name__", "value")
+    convert.__name__ = name
     return convert
 
 
 #: ``--frames START:STOP[:STEP]`` -> ``range`` of AMC frame numbers.
-frames_arg = _typed(parse_frames)
+frames_arg = _typed("parse_frames")
 
 #: ``TRIAL[:START:STOP[:STEP]]`` -> ``(trial, range | None)`` (docs/skeletons.md).
-trial_spec_arg = _typed(parse_trial_spec)
+trial_spec_arg = _typed("parse_trial_spec")
 
 SEED_MAX = 2**32 - 1
 
@@ -146,6 +157,9 @@ def add_data_dir(parser: argparse.ArgumentParser) -> None:
 def resolve_skeleton(value: str | os.PathLike, *, data_dir=None) -> Skeleton:
     """A skeleton from a CMU subject id (``"35"``, looked up with
     :func:`~hgp_ppl.data.load_skeleton`) or a path to an ASF file."""
+    from .acclaim import parse_asf
+    from .data import load_skeleton
+
     text = str(value)
     if text.isdigit():
         return load_skeleton(text, data_dir=data_dir)
@@ -158,6 +172,9 @@ def resolve_skeleton(value: str | os.PathLike, *, data_dir=None) -> Skeleton:
 def load_trial_spec(spec: tuple[str, range | None] | str, *, skeleton=None, data_dir=None) -> Trial:
     """The frames of a trial spec (as parsed by :data:`trial_spec_arg`, or its
     text), rendered on ``skeleton`` (subject id, path or Skeleton)."""
+    from .acclaim import Skeleton
+    from .data import load_trial, parse_trial_spec
+
     trial, frames = parse_trial_spec(spec) if isinstance(spec, str) else spec
     if skeleton is not None and not isinstance(skeleton, Skeleton):
         skeleton = resolve_skeleton(skeleton, data_dir=data_dir)
@@ -195,3 +212,36 @@ def check_cli_output(path, option: str, *inputs, make_parents: bool = False) -> 
     none of ``inputs``; nothing to check for stdout."""
     if not is_stdout(path):
         check_output(path, inputs=file_inputs(*inputs), what=option, make_parents=make_parents)
+
+
+# ---------------------------------------------------------------- the compilation cache
+
+
+def add_compilation_cache(parser: argparse.ArgumentParser, *, after_command: bool = False) -> None:
+    """The shared ``--compilation-cache DIR|off`` option (``args.compilation_cache``,
+    None if absent: then ``$HGP_PPL_COMPILATION_CACHE``, else the user cache; see
+    :mod:`hgp_ppl.compilation_cache`).  Accepted before the subcommand and after
+    it (``after_command``: a subcommand's copy sets nothing unless given)."""
+    parser.add_argument(
+        "--compilation-cache", metavar="DIR|off", default=argparse.SUPPRESS if after_command else None,
+        help="keep JAX's compiled programs in DIR so the next run skips compiling, or 'off' "
+        "(default: $HGP_PPL_COMPILATION_CACHE, else ~/.cache/hgp-ppl/jax)",
+    )
+
+
+def use_compilation_cache(args: argparse.Namespace, stream: TextIO | None = None) -> None:
+    """Turn the compilation cache on as ``args`` say; a folder that cannot be
+    used is one warning line on stderr (``hgp-ppl: warning: ...``), and the
+    command runs without the cache."""
+    import warnings
+
+    from .compilation_cache import CompilationCacheWarning, enable_compilation_cache
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", CompilationCacheWarning)
+        enable_compilation_cache(getattr(args, "compilation_cache", None))
+    for w in caught:
+        if issubclass(w.category, CompilationCacheWarning):
+            print(f"{PROG}: warning: {one_line(w.message)}", file=stream or sys.stderr)
+        else:  # not ours: let it through as it came
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)

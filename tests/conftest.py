@@ -7,6 +7,15 @@ from pathlib import Path
 
 import pytest
 
+from hgp_ppl.compilation_cache import enable_compilation_cache, prefer_fast_compilation
+
+# Compile as the CLI does: XLA's cheaper code generation (set before JAX starts
+# its backend; subprocesses inherit it) and the persistent compilation cache,
+# so that a program compiled here is loaded, not compiled again, by the CLI
+# subprocesses of the tests and by the next run of the suite.
+prefer_fast_compilation()
+enable_compilation_cache()
+
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "cmu"
 
 

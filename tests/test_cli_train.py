@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import re
 from pathlib import Path
 from typing import NamedTuple
@@ -25,17 +26,19 @@ class Run(NamedTuple):
     out: str
     err: str
     path: Path
+    json: Path
 
 
 @pytest.fixture(scope="module")
 def trained_run(data_dir, tmp_path_factory) -> Run:
-    """One 30-iteration training run for the module."""
-    path = tmp_path_factory.mktemp("train") / "model.npz"
+    """One 30-iteration training run for the module, with --json."""
+    folder = tmp_path_factory.mktemp("train")
+    path, stats = folder / "model.npz", folder / "fit.json"
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         code = main(["train", *TRAIN, "--out", str(path), "--iterations", "30", "--quiet",
-                     "--data-dir", str(data_dir)])
-    return Run(code, out.getvalue(), err.getvalue(), path)
+                     "--data-dir", str(data_dir), "--json", str(stats)])
+    return Run(code, out.getvalue(), err.getvalue(), path, stats)
 
 
 def test_train_writes_a_loadable_model(trained_run):
@@ -75,6 +78,40 @@ def test_reconstruction_error_line_parses_and_is_small(trained_run):
     # The printed figure is the model's own measure.
     err_mm = np.asarray(HGPLVM.load(path).reconstruction_error_mm())
     assert mean == pytest.approx(err_mm.mean(), abs=0.01)
+
+
+def test_train_json_says_how_the_fit_went(trained_run):
+    assert trained_run.code == 0, trained_run.err
+    stats = json.loads(trained_run.json.read_text())
+    assert set(stats) == {"iterations", "objective", "fit_seconds", "compile_seconds", "converged"}
+    assert type(stats["iterations"]) is int and type(stats["converged"]) is bool
+    assert all(type(stats[k]) is float for k in ("objective", "fit_seconds", "compile_seconds"))
+    assert stats["fit_seconds"] > 0 and stats["compile_seconds"] >= 0
+    trained, _, _ = load_model(trained_run.path)  # what was saved agrees
+    assert stats["iterations"] == len(trained.objective) - 1 == 30
+    assert stats["objective"] == pytest.approx(trained.objective[-1], rel=1e-12)
+    assert stats["converged"] == bool(trained.converged)
+    m = OBJ.search(trained_run.out)
+    assert int(m.group(2)) == stats["iterations"]
+
+
+def test_train_json_without_fit_stats_falls_back_on_the_objective_trace():
+    from types import SimpleNamespace
+
+    from hgp_ppl.cli import fit_stats_json
+
+    trained = SimpleNamespace(stats=None, objective=np.array([3.0, 2.0, 1.5]), converged=np.bool_(True))
+    assert fit_stats_json(trained, 2.5) == {"iterations": 2, "objective": 1.5, "fit_seconds": 2.5,
+                                            "compile_seconds": 0.0, "converged": True}
+
+
+def test_train_json_is_checked_before_training(capsys, tmp_path, data_dir):
+    base = ["train", *TRAIN, "--iterations", "1", "--quiet", "--data-dir", str(data_dir)]
+    model = tmp_path / "m.npz"
+    assert "--json" in run_bad(capsys, [*base, "--out", str(model), "--json", str(tmp_path / "no" / "f.json")])
+    assert "same file" in run_bad(capsys, [*base, "--out", str(model), "--json", str(model)])
+    assert "--json" in run_bad(capsys, [*base, "--out", str(model), "--json", str(tmp_path)])
+    assert not model.exists()
 
 
 def run_bad(capsys, argv) -> str:

@@ -55,6 +55,17 @@ def test_reproduction_json_shape_cache_and_plots(reduced):
         # Same seeds, same cached models: the second run repeats the first.
         assert r["optimistic_error_mm"] == pytest.approx(first["methods"][m]["optimistic_error_mm"], rel=1e-5)
     assert second["paper"]["hgplvm_apf"]["optimistic_error_mm"] == 52.6
+    for run, cached in ((first, False), (second, True)):
+        for r in run["methods"].values():
+            t = r["timings"]
+            assert set(t) == {"train_seconds", "from_cache", "compile_seconds", "search_seconds"}
+            assert t["from_cache"] is cached and t["train_seconds"] > 0
+            assert t["compile_seconds"] >= 0 and t["search_seconds"] > 0
+            # The search over both seeds, after compilation: each seed's own figure, summed.
+            assert t["search_seconds"] == pytest.approx(2 * r["seconds"], rel=1e-9)
+    # Loading a model is quicker than training it.
+    assert second["methods"]["hgplvm_apf"]["timings"]["train_seconds"] < \
+        first["methods"]["hgplvm_apf"]["timings"]["train_seconds"]
     assert len(second["plots"]) == 3
     json.dumps(second)
     assert "H-GPLVM + APF" in format_table(second)
@@ -68,11 +79,15 @@ def test_reference_nearest_training_frame_matches_the_stated_figure(model, walk3
     assert refs["nearest_training_frame_mm"] == pytest.approx(83.0, abs=0.1)
 
 
-def test_reproduce_cli_bad_input(capsys):
+def test_reproduce_cli_bad_input(capsys, tmp_path, monkeypatch):
+    monkeypatch.setenv("HGP_PPL_CACHE_DIR", str(tmp_path / "cache"))
     assert cli.main(["reproduce", "novel-pose", "--seeds", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--seeds" in err[0]
-    assert cli.main(["reproduce", "novel-pose", "--test", "35_01:1:2000:4", "--seeds", "1"]) == 2
+    for name in ("novel-pose", "combined-pose", "occlusion"):
+        assert cli.main(["reproduce", name, "--test", "35_01:1:2000:4", "--seeds", "1", "--quiet"]) == 2
+        assert "35_01.amc" in capsys.readouterr().err
+    assert not (tmp_path / "cache" / "models").exists()  # refused before any training
 
 
 def test_trial_spec_from_text_or_parsed_pair():
@@ -127,6 +142,7 @@ def test_training_seeds_pool_runs_and_report_their_spread(tmp_path, data_dir, mo
         per = r["optimistic_error_mm_per_training_seed"]
         assert np.mean(per) == pytest.approx(r["optimistic_error_mm"], rel=1e-9)
         assert r["optimistic_error_mm_sd_training"] == pytest.approx(np.std(per, ddof=1), rel=1e-9)
+        assert not r["timings"]["from_cache"] and r["timings"]["train_seconds"] > 0  # both models trained
     h = out["methods"]["hgplvm_apf"]["optimistic_error_mm_per_training_seed"]
     assert h[0] != h[1]  # another initialisation, another model, another answer
     assert "spread over the 2 training seeds" in format_table(out)

@@ -32,14 +32,14 @@ def combined_pose(*, data_dir=None, test=None, seeds: int = 5, particles: int = 
     protocol = dataclasses.replace(COMBINED_POSE, test=spec.text, seeds=seeds, particles=particles,
                                    layers=layers)
     times = StageTimes()
+    # The test frames first: a frame the file lacks fails in a second, not after training.
+    walk = load_trial(spec.name, spec.frames, skeleton=protocol.skeleton, data_dir=data_dir)
+    donor = trial_spec(WAVE_DONOR)
+    wave = load_trial(donor.name, donor.frames, skeleton=protocol.skeleton, data_dir=data_dir)
+    trial = splice(walk, wave, LEAF_BONES["left_arm"], name=f"{walk.name} waving")
     first = trained_models(protocol, data_dir=data_dir, progress=progress, use_cache=use_cache, times=times,
                            fit_config=fit_config, gpdm_config=gpdm_config)
-    hg, _, trials, cached = first
-    skeleton = trials[0].skeleton
-    walk = load_trial(spec.name, spec.frames, skeleton=skeleton, data_dir=data_dir)
-    donor = trial_spec(WAVE_DONOR)
-    wave = load_trial(donor.name, donor.frames, skeleton=skeleton, data_dir=data_dir)
-    trial = splice(walk, wave, LEAF_BONES["left_arm"], name=f"{walk.name} waving")
+    hg, _, _, cached = first
     masks = np.tile(marker_mask(visible=NINE_POINTS), (len(trial), 1))
     cam = Orthographic2D(sigma_mm=noise_mm)
     seed_list = list(range(seeds))

@@ -26,10 +26,11 @@ def novel_pose(*, data_dir=None, test=None, seeds: int = 5, particles: int = 100
     spec = trial_spec(test or NOVEL_POSE.test)
     protocol = dataclasses.replace(NOVEL_POSE, test=spec.text, seeds=seeds, particles=particles, layers=layers)
     times = StageTimes()
+    # The test frames first: a frame the file lacks fails in a second, not after training.
+    test_trial = load_trial(spec.name, spec.frames, skeleton=protocol.skeleton, data_dir=data_dir)
     first = trained_models(protocol, data_dir=data_dir, progress=progress, use_cache=use_cache, times=times,
                            fit_config=fit_config, gpdm_config=gpdm_config)
-    hg, _, trials, cached = first
-    test_trial = load_trial(spec.name, spec.frames, skeleton=trials[0].skeleton, data_dir=data_dir)
+    hg, _, _, cached = first
     seed_list = list(range(seeds))
     runs, methods = run_over_training_seeds(
         protocol, lambda m: {"hgplvm_apf": (m.hgplvm, "3d", None), "gpdm_apf": (m.gpdm, "3d", None)},

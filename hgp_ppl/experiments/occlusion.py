@@ -32,10 +32,11 @@ def occlusion(*, data_dir=None, test=None, seeds: int = 5, particles: int = 100,
     spec = trial_spec(test or OCCLUSION.test)
     protocol = dataclasses.replace(OCCLUSION, test=spec.text, seeds=seeds, particles=particles, layers=layers)
     times = StageTimes()
+    # The test frames first: a frame the file lacks fails in a second, not after training.
+    trial = load_trial(spec.name, spec.frames, skeleton=protocol.skeleton, data_dir=data_dir)
     first = trained_models(protocol, data_dir=data_dir, progress=progress, use_cache=use_cache, times=times,
                            fit_config=fit_config, gpdm_config=gpdm_config)
-    hg, _, trials, cached = first
-    trial = load_trial(spec.name, spec.frames, skeleton=trials[0].skeleton, data_dir=data_dir)
+    hg, _, _, cached = first
     n = len(trial)
     masks = np.tile(marker_mask(missing=RIGHT_ARM), (n, 1))
     lost = np.arange(n) >= n // 2
@@ -74,7 +75,4 @@ def occlusion(*, data_dir=None, test=None, seeds: int = 5, particles: int = 100,
 
 def _expected_markers(model, r) -> np.ndarray:
     """The 15 markers (F, 15, 3) of each frame's expected pose."""
-    import jax
-    import jax.numpy as jnp
-
-    return np.asarray(jax.vmap(model.markers)(jnp.asarray(r.expected_pose)))
+    return np.asarray(model.markers_batch(r.expected_pose))

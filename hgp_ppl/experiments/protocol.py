@@ -23,7 +23,6 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 
@@ -154,13 +153,21 @@ def _warn(message: str) -> None:
     print(f"hgp-ppl: warning: {message}", file=sys.stderr)
 
 
-class TrainedModels(NamedTuple):
-    """What :func:`trained_models` returns."""
+@dataclass(frozen=True)
+class TrainedModels:
+    """What :func:`trained_models` returns; unpacks as the 4-tuple
+    ``hgplvm, gpdm, trials, from_cache`` it used to be."""
 
     hgplvm: object  # HGPLVM
     gpdm: object  # GPDMModel: the baseline, one GPDM per training trial
     trials: list  # the training trials, on the protocol's skeleton
     from_cache: bool  # True when both models were loaded, not trained
+    #: ``"hgplvm"``, ``"gpdm"`` -> wall seconds spent getting that model: training
+    #: it (compilation included), or loading it from the cache.
+    seconds: dict = dataclasses.field(default_factory=dict)
+
+    def __iter__(self):
+        return iter((self.hgplvm, self.gpdm, self.trials, self.from_cache))
 
 
 def trained_models(protocol: Protocol, *, data_dir=None, progress=True, use_cache=True, times=None,
@@ -184,17 +191,22 @@ def trained_models(protocol: Protocol, *, data_dir=None, progress=True, use_cach
         start = time.perf_counter()
         try:
             hg = HGPLVM.load(h_path)
+            middle = time.perf_counter()
             gpdms, skeleton = load_gpdms(g_path)
         except ParseError as err:  # a damaged entry is a miss: retrain and replace it
             _warn(f"ignoring a damaged cached model ({' '.join(str(err).split())}); retraining")
         else:
+            end = time.perf_counter()
             times.add("load cached models", start)
-            return TrainedModels(hg, GPDMModel(gpdms, skeleton), trials, True)
+            return TrainedModels(hg, GPDMModel(gpdms, skeleton), trials, True,
+                                 {"hgplvm": middle - start, "gpdm": end - middle})
     start = time.perf_counter()
     hg = HGPLVM(fit(trials, config=fit_config, progress=progress), trials[0].skeleton)
+    seconds = {"hgplvm": time.perf_counter() - start}
     times.add("train H-GPLVM", start)
     start = time.perf_counter()
     gpdms = [fit_gpdm(t, gpdm_config) for t in trials]
+    seconds["gpdm"] = time.perf_counter() - start
     times.add("train GPDMs", start)
     if use_cache:
         # Each entry is written atomically (a complete file or none); a cache that
@@ -205,4 +217,4 @@ def trained_models(protocol: Protocol, *, data_dir=None, progress=True, use_cach
             save_gpdms(g_path, gpdms, trials[0].skeleton)
         except OSError as err:
             _warn(f"could not cache the trained models in {folder} ({err.strerror or err}); continuing")
-    return TrainedModels(hg, GPDMModel(gpdms, trials[0].skeleton), trials, False)
+    return TrainedModels(hg, GPDMModel(gpdms, trials[0].skeleton), trials, False, seconds)

@@ -68,12 +68,11 @@ def reference_errors(model, test_trial) -> dict:
       put into the ground-truth pose in place of its own, best fit the markers
       that leaf moves; the six picks are then assembled into one pose.
     """
-    import jax
     import jax.numpy as jnp
 
     train = np.asarray(model.trained.poses, np.float32)
     test = np.asarray(test_trial.poses, np.float32)
-    markers = jax.jit(jax.vmap(model.markers))
+    markers = model.markers_batch
     tm, gt = np.asarray(markers(jnp.asarray(train))), np.asarray(markers(jnp.asarray(test)))
     whole = float(np.linalg.norm(gt[:, None] - tm[None], axis=-1).mean(-1).min(1).mean())
     assembled = test.copy()

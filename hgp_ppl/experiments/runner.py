@@ -7,6 +7,11 @@ experiments report.  :func:`run_over_training_seeds` repeats that for models
 trained from several training seeds (the initialisation jitter), so a result's
 spread covers training as well as search: 300 L-BFGS iterations of an objective
 that does not converge amplify tiny differences, between seeds as between CPUs.
+
+Each method's summary carries ``timings`` (wall seconds, summed over training
+seeds and seeds): ``train_seconds`` (training its model, compilation included,
+or, with ``from_cache``, loading it), ``compile_seconds`` (building the sampler
+and compiling its search) and ``search_seconds`` (the search, after compilation).
 """
 
 from __future__ import annotations
@@ -32,13 +37,18 @@ class StageTimes:
         self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
 
 
-def run_methods(methods: dict, trial, masks, seeds, particles, layers, progress, times, noise_mm=None) -> dict:
+def run_methods(methods: dict, trial, masks, seeds, particles, layers, progress, times, noise_mm=None,
+                setup_seconds: dict | None = None) -> dict:
     """Each method — ``label: (model, observation model or kind, sampler options)`` —
-    over every seed on ``trial``, compiling its APF once; ``{label: [Estimate per seed]}``."""
+    over every seed on ``trial``, compiling its APF once; ``{label: [Estimate per seed]}``.
+    ``setup_seconds``, if given, gets each label's seconds building its sampler."""
     runs = {}
     for label, (model, obs_model, options) in methods.items():
+        start = time.perf_counter()
         prepared = prepare(model, "apf", particles=particles, layers=layers, observation=obs_model,
                            options=options)
+        if setup_seconds is not None:
+            setup_seconds[label] = setup_seconds.get(label, 0.0) + time.perf_counter() - start
         runs[label] = []
         for s in seeds:
             start = time.perf_counter()
@@ -97,6 +107,7 @@ def run_over_training_seeds(protocol, methods_for, trial, masks, seeds, particle
         raise ValueError(f"training_seeds must be at least 1, got {training_seeds}")
     fit_config, gpdm_config = fit_config or FitConfig(), gpdm_config or GPDMConfig()
     runs: dict = {}
+    timings: dict = {}
     for t in range(training_seeds):
         if t == 0 and first is not None:
             models = first
@@ -104,7 +115,25 @@ def run_over_training_seeds(protocol, methods_for, trial, masks, seeds, particle
             models = trained_models(protocol, data_dir=data_dir, progress=progress, use_cache=use_cache,
                                     times=times, fit_config=replace(fit_config, seed=fit_config.seed + t),
                                     gpdm_config=replace(gpdm_config, seed=gpdm_config.seed + t))
-        for label, rs in run_methods(methods_for(models), trial, masks, seeds, particles, layers, progress, times,
-                                     noise_mm).items():
+        methods, setup = methods_for(models), {}
+        for label, rs in run_methods(methods, trial, masks, seeds, particles, layers, progress, times,
+                                     noise_mm, setup_seconds=setup).items():
             runs.setdefault(label, []).extend(rs)
-    return runs, {m: summarise(rs, seeds, training_seeds) for m, rs in runs.items()}
+            _add_timings(timings.setdefault(label, _no_timings()), models, methods[label][0], setup[label], rs)
+    summaries = {m: summarise(rs, seeds, training_seeds) for m, rs in runs.items()}
+    for m, summary in summaries.items():
+        summary["timings"] = timings[m]
+    return runs, summaries
+
+
+def _no_timings() -> dict:
+    return {"train_seconds": 0.0, "from_cache": True, "compile_seconds": 0.0, "search_seconds": 0.0}
+
+
+def _add_timings(into: dict, models, model, setup: float, runs: list[Estimate]) -> None:
+    """Add one training seed's times of a method (its ``model``, one of ``models``)."""
+    role = next((r for r in ("hgplvm", "gpdm") if getattr(models, r, None) is model), None)
+    into["train_seconds"] += float(getattr(models, "seconds", {}).get(role, 0.0))
+    into["from_cache"] = bool(into["from_cache"] and getattr(models, "from_cache", False))
+    into["compile_seconds"] += setup + float(sum(r.compile_seconds for r in runs))
+    into["search_seconds"] += float(sum(r.seconds for r in runs))
