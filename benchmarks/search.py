@@ -7,15 +7,25 @@ Prints three tables:
 2. APF search throughput on the 90 test frames: frames/s and log-likelihood
    evaluations/s after compilation, for a few particle counts;
 3. APF against emcee at equal numbers of log-density evaluations on the same
-   frames: the errors each reaches and its time.
+   frames: the errors each reaches and its time;
+4. the APF's frames over 1 and 2 devices (``run_frames`` shards the frames
+   over ``jax.devices()``, samplers/sharding.py): host CPU devices made with
+   ``XLA_FLAGS=--xla_force_host_platform_device_count=D``, each count in a
+   subprocess of its own (XLA reads the flag when it starts).  They share the
+   machine's cores, which one device already uses (XLA's threads): this checks
+   the sharded search and its overhead, not what two GPUs gain (docs/gpus.md).
 
     python benchmarks/search.py [--data-dir DIR] [--frames 35_01:1:358:4] [--emcee-frames 12]
+                                [--tables 1,2,3,4] [--devices 1,2]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
+import sys
 import tempfile
 import time
 
@@ -73,19 +83,78 @@ def apf_vs_emcee(model, trial):
                   f"{j['compile_seconds']:>11.1f}")
 
 
+def devices_worker(args):
+    """In a subprocess started by :func:`over_devices`: the APF (100 particles,
+    10 layers) over the frames, once to compile, then the best of three timed
+    runs (the machine may be shared); one JSON line."""
+    import jax
+
+    from hgp_ppl.data import load_trial, parse_trial_spec
+    from hgp_ppl.estimate import estimate, prepare
+    from hgp_ppl.model import HGPLVM
+
+    hg = HGPLVM.load(args.model)
+    name, frames = parse_trial_spec(args.frames)
+    trial = load_trial(name, frames, skeleton=hg.skeleton, data_dir=args.data_dir)
+    prepared = prepare(hg, "apf", particles=100, layers=10)
+    estimate(hg, trial, seed=0, progress=False, prepared=prepared)  # compiles
+    runs = [estimate(hg, trial, seed=0, progress=False, prepared=prepared) for _ in range(3)]
+    seconds = min(r.seconds + r.compile_seconds for r in runs)  # compiled already: every chunk is search
+    r = runs[0]
+    print(json.dumps({"devices": jax.device_count(), "kind": jax.devices()[0].device_kind,
+                      "frames": len(trial), "seconds": seconds, "evaluations": r.logdensity_evaluations,
+                      "optimistic": float(np.mean(r.optimistic_error_mm)),
+                      "expected": float(np.mean(r.expected_error_mm))}))
+
+
+def over_devices(model, frames_spec, data_dir, counts):
+    print("\n4. APF (100 particles, 10 layers) over host CPU devices, after compilation "
+          "(the devices share the same cores)")
+    print(f"{'devices':>8}{'frames/s':>12}{'evaluations/s':>16}{'speed-up':>10}{'optimistic mm':>15}"
+          f"{'expected mm':>13}")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "hgplvm.npz")
+        model.save(path)
+        first = None
+        for d in counts:
+            flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={d}"
+            cmd = [sys.executable, os.path.abspath(__file__), "--devices-worker", "--model", path,
+                   "--frames", frames_spec, *(["--data-dir", str(data_dir)] if data_dir else [])]
+            done = subprocess.run(cmd, env=dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu"),
+                                  capture_output=True, text=True, check=False)
+            if done.returncode != 0:
+                print(f"{d:>8}  failed: {done.stderr.strip().splitlines()[-1:]}")
+                continue
+            r = json.loads(done.stdout.strip().splitlines()[-1])
+            first = first or r["seconds"]
+            print(f"{r['devices']:>8}{r['frames'] / r['seconds']:>12.1f}{r['evaluations'] / r['seconds']:>16,.0f}"
+                  f"{first / r['seconds']:>10.2f}{r['optimistic']:>15.2f}{r['expected']:>13.2f}")
+
+
 def main(args):
     from hgp_ppl.data import load_trial, parse_trial_spec
     from hgp_ppl.experiments.protocol import NOVEL_POSE, trained_models
 
-    stages(args.data_dir)
+    if args.devices_worker:
+        return devices_worker(args)
+    tables = {int(t) for t in args.tables.split(",")}
+    if 1 in tables:
+        stages(args.data_dir)
+    if not tables & {2, 3, 4}:
+        return None
     hg, _, trials, _ = trained_models(NOVEL_POSE, data_dir=args.data_dir, progress=False)
     name, frames = parse_trial_spec(args.frames)
     trial = load_trial(name, frames, skeleton=trials[0].skeleton, data_dir=args.data_dir)
-    throughput(hg, trial)
-    step = max(1, len(trial) // args.emcee_frames)
-    short = load_trial(name, list(trial.frame_numbers[::step][: args.emcee_frames]), skeleton=trials[0].skeleton,
-                       data_dir=args.data_dir)
-    apf_vs_emcee(hg, short)
+    if 2 in tables:
+        throughput(hg, trial)
+    if 3 in tables:
+        step = max(1, len(trial) // args.emcee_frames)
+        short = load_trial(name, list(trial.frame_numbers[::step][: args.emcee_frames]),
+                           skeleton=trials[0].skeleton, data_dir=args.data_dir)
+        apf_vs_emcee(hg, short)
+    if 4 in tables:
+        over_devices(hg, args.frames, args.data_dir, [int(d) for d in args.devices.split(",")])
+    return None
 
 
 if __name__ == "__main__":
@@ -93,4 +162,8 @@ if __name__ == "__main__":
     p.add_argument("--data-dir", default=None)
     p.add_argument("--frames", default="35_01:1:358:4")
     p.add_argument("--emcee-frames", type=int, default=12)
+    p.add_argument("--tables", default="1,2,3,4", help="which tables to print (comma-separated)")
+    p.add_argument("--devices", default="1,2", help="host device counts of table 4 (comma-separated)")
+    p.add_argument("--devices-worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--model", help=argparse.SUPPRESS)
     main(p.parse_args())

@@ -64,7 +64,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _checks, base, resampling
+from . import _checks, base, resampling, sharding
 from .emcee import Layout
 
 TARGET_ACCEPTANCE = 0.234
@@ -305,7 +305,7 @@ def run(config: SMCConfig, target, rng_key, observation) -> base.Result:
                        evals.astype(jnp.int32), comps)
 
 
-@partial(jax.jit, static_argnums=0)
+@sharding.shard_frames  # jitted; the frames split over every device (samplers/sharding.py)
 @base.counted("smc.run_frames")
 def _run_frames(config, target, rng_keys, observations):
     target = base.resolve(target)
