@@ -23,6 +23,7 @@ import os
 import time
 import warnings
 from dataclasses import dataclass, field
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -35,7 +36,8 @@ from .metrics import BODY_PARTS, three_errors_mm
 from .observation import Markers3D, Orthographic2D
 from .synthesis import synthesise
 
-#: Chunk of frames per batched sampler call (one compilation, a moving progress bar).
+#: Frames per device in one batched sampler call (one compilation, a moving
+#: progress bar); with D devices a call takes D·CHUNK frames (samplers/sharding.py).
 CHUNK = 16
 
 SEED_MAX = 2**32 - 1
@@ -239,7 +241,12 @@ def _search(s, keys, obs, progress: bool):
     from tqdm.auto import tqdm
 
     n = len(keys)
-    size = max(1, min(CHUNK, -(-n // 2)))  # at least two chunks, so compilation can be told apart
+    devices = jax.device_count()
+    size = max(1, min(CHUNK, -(-n // (2 * devices))))  # at least two chunks, so compilation can be told apart
+    # run_frames splits a chunk over the devices, `size` frames each (at most
+    # CHUNK: what check_memory allows for), the blocks one device would run as
+    # chunks; a multiple of D, so run_frames has no padding of its own to do.
+    size *= devices
     chunks = [np.arange(lo, min(lo + size, n)) for lo in range(0, n, size)]
     padded = [np.concatenate([i, np.full(size - len(i), i[-1])]) for i in chunks]  # one shape, one compile
     # The first chunk pays for compilation: its excess over the other chunks'
@@ -278,6 +285,23 @@ def _warn_unweighed(sampler: str, frame_numbers, res) -> None:
         warnings.warn(f"{sampler}: non-finite weights or expected pose at frame(s) "
                       f"{', '.join(map(str, frames[bad]))}; their errors are not finite",
                       EstimateWarning, stacklevel=3)
+
+
+@partial(jax.jit, static_argnums=0)
+def _reproject_jit(obs_model, pm, em, free, w, obs):
+    proj = jax.vmap(jax.vmap(obs_model.render, in_axes=(0, 0, None)))(pm, free, obs)
+    mean_free = {k: jnp.sum(w * v, 1) for k, v in free.items()}
+    eproj = jax.vmap(obs_model.render)(em, mean_free, obs)
+    offset = jax.vmap(obs_model.offset)(mean_free, obs) if hasattr(obs_model, "offset") else None
+    return proj, eproj, offset
+
+
+def _reproject(obs_model, pm, em, free, w, obs):
+    """Every particle's image and the expected pose's (with the weighted mean of
+    the free parameters), and the image offset where the model has one: one
+    compiled call (op by op, this compiled dozens of small programs per run)."""
+    proj, eproj, offset = _reproject_jit(obs_model, pm, em, free, np.asarray(w, np.float32), obs)
+    return np.asarray(proj), np.asarray(eproj), None if offset is None else np.asarray(offset)
 
 
 def estimate(
@@ -327,8 +351,8 @@ def estimate(
     two_d = obs_model.dims == 2
     res, seconds, compile_seconds = _search(s, jax.random.split(key, len(truth)), syn.observations, progress)
     _warn_unweighed(sampler, trial.frame_numbers, res)
-    pm = np.asarray(jax.vmap(jax.vmap(model.markers))(jnp.asarray(res.poses)))
-    em = np.asarray(jax.vmap(model.markers)(jnp.asarray(res.expected_pose)))
+    pm = np.asarray(model.markers_batch(res.poses))
+    em = np.asarray(model.markers_batch(res.expected_pose))
     w = res.weights / res.weights.sum(1, keepdims=True)
     opt, wtd, exp = three_errors_mm(pm, w, em, truth)
     names = ("optimistic_error_mm", "weighted_error_mm", "expected_error_mm")
@@ -341,15 +365,9 @@ def estimate(
         # Hypotheses are rendered with their free parameters (the pelvis
         # offset, relative to the observation's anchor); the expected pose
         # with the weighted mean of them.
-        free = {k: jnp.asarray(res.particles[k]) for k in obs_model.free_parameters}
-        obs = syn.observations
-        render = jax.vmap(jax.vmap(obs_model.render, in_axes=(0, 0, None)))
-        proj = np.asarray(render(jnp.asarray(pm), free, obs))
-        mean_free = {k: jnp.sum(jnp.asarray(w) * v, 1) for k, v in free.items()}
-        eproj = np.asarray(jax.vmap(obs_model.render)(jnp.asarray(em), mean_free, obs))
+        free = {k: np.asarray(res.particles[k]) for k in obs_model.free_parameters}
+        proj, eproj, image_offset = _reproject(obs_model, pm, em, free, w, syn.observations)
         reprojection = dict(zip(names, three_errors_mm(proj, w, eproj, image, masks)))
-        if hasattr(obs_model, "offset"):
-            image_offset = np.asarray(jax.vmap(obs_model.offset)(mean_free, obs))
     return Estimate(
         sampler=sampler,
         frames=[int(f) for f in trial.frame_numbers],

@@ -58,18 +58,37 @@ class Posterior(NamedTuple):
 
 def posterior(params: RBFBiasParams, X, Y, mean=None, scale=1.0) -> Posterior:
     """Posterior of a node trained on centred, scaled outputs ``Y``."""
+    return _posterior(params, X, Y, mean, scale)
+
+
+@jax.jit  # compiled (and kept by the persistent compilation cache): op by op it took seconds per model
+def _posterior(params, X, Y, mean, scale) -> Posterior:
+    Y = Y.astype(X.dtype)
+    mean = jnp.zeros(Y.shape[1], X.dtype) if mean is None else jnp.asarray(mean, X.dtype)
+    scale = jnp.broadcast_to(jnp.asarray(scale, X.dtype), (Y.shape[1],))
     K = gram(params, X)
     L = jnp.linalg.cholesky(K)
     alpha = jsl.cho_solve((L, True), Y)
     L_inv = jsl.solve_triangular(L, jnp.eye(X.shape[0], dtype=X.dtype), lower=True)
-    mean = jnp.zeros(Y.shape[1], X.dtype) if mean is None else jnp.asarray(mean)
-    scale = jnp.broadcast_to(jnp.asarray(scale, X.dtype), (Y.shape[1],))
     return Posterior(params, X, alpha, L_inv, mean, scale)
+
+
+def cross_kernel(params: RBFBiasParams, x, X):
+    """k(x, X) (N,) for one point ``x`` (q,): the squared distance summed
+    coordinate by coordinate (q is 2 or so), one fused loop with the
+    exponential, where a matrix product over q would not fuse."""
+    d2 = sum((x[i] - X[:, i]) ** 2 for i in range(X.shape[-1]))  # no reduction over a length-q axis
+    return jnp.exp(params.log_variance - 0.5 * jnp.exp(params.log_inverse_width) * d2) + jnp.exp(params.log_bias)
+
+
+def predict_mean(post: Posterior, x):
+    """Predictive mean (D,) at one latent point ``x`` (q,)."""
+    return post.mean + post.scale * (cross_kernel(post.params, x, post.X) @ post.alpha)
 
 
 def predict(post: Posterior, x, *, include_noise: bool = True):
     """Predictive mean (D,) and per-output variance (D,) at one latent point ``x`` (q,)."""
-    k = rbf_bias(post.params, x[None, :], post.X)[0]  # (N,)
+    k = cross_kernel(post.params, x, post.X)  # (N,)
     mu = post.mean + post.scale * (k @ post.alpha)
     v = post.L_inv @ k
     var = rbf_bias_diag(post.params, x[None, :])[0] - v @ v
@@ -98,6 +117,7 @@ def pad_posterior(post: Posterior, n: int) -> Posterior:
     )
 
 
+@jax.jit  # one compiled call rather than a pad and a stack per field, op by op
 def stack_posteriors(posts) -> Posterior:
     """Posteriors of equal output size, padded to the largest and stacked: a
     leading axis on every field (index it with ``jax.tree.map(lambda v: v[a], ...)``)."""

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .acclaim import Skeleton
+from .arrays import to_device
 
 AXES = "xyz"
 
@@ -96,6 +97,7 @@ class Kinematics:
     root_translation: tuple[int, ...] = ()  # root-vector index of tx, ty, tz (or -1)
     root_slots: tuple[int, ...] = ()  # root-vector index per rotation slot or -1
     channel_names: tuple[str, ...] = ()  # "bone.rx" ...
+    marker_rows: tuple[int, ...] = ()  # rows of joint_positions holding the 15 markers (build_markers), or ()
 
     @property
     def num_channels(self) -> int:
@@ -120,14 +122,20 @@ jax.tree_util.register_dataclass(
     ],
     meta_fields=[
         "mm_per_unit", "radians_per_unit", "bone_names", "parents",
-        "slot_channels", "root_translation", "root_slots", "channel_names",
+        "slot_channels", "root_translation", "root_slots", "channel_names", "marker_rows",
     ],
 )
 
 
-def build(skeleton: Skeleton, bones: tuple[str, ...] | None = None) -> Kinematics:
+def build(skeleton: Skeleton, bones: tuple[str, ...] | None = None, *, markers=None) -> Kinematics:
     """Kinematics for ``skeleton``; with ``bones``, only those bones and their
-    ancestors are computed (the channel layout stays the whole skeleton's)."""
+    ancestors are computed (the channel layout stays the whole skeleton's).
+    With ``markers`` ((name, bone, "start" | "end") triples), only the bones
+    those points need, and :attr:`Kinematics.marker_rows` says where they are."""
+    if markers is not None:
+        # A bone's start is its parent's end: a "start" marker needs the parent only.
+        bones = tuple(b if e == "end" else skeleton.bone(b).parent for _, b, e in markers)
+        bones = tuple(b for b in bones if b != "root")
     deg = np.pi / 180.0 if skeleton.angle_unit == "deg" else 1.0
     channel_names, channel_of = [], {}
     for b in skeleton.bones:
@@ -160,8 +168,15 @@ def build(skeleton: Skeleton, bones: tuple[str, ...] | None = None) -> Kinematic
     root_rot = [c for c in order if c.startswith("r")]
     root_slots = tuple(order.index(c) for c in root_rot) + (-1,) * (3 - len(root_rot))
     rE, rK = _axis_generators(np.asarray([AXES.index(c[1]) for c in root_rot] + [0] * (3 - len(root_rot))))
-    f = jnp.asarray
+    f = to_device
     rots_np = np.asarray(rots).reshape(len(keep), 3, 3)
+    rows = ()
+    if markers is not None:
+        def row(bone, end):
+            if end == "start":
+                bone = skeleton.bone(bone).parent
+            return 0 if bone == "root" else index[bone] + 1
+        rows = tuple(row(b, e) for _, b, e in markers)
     return Kinematics(
         axis_rot=f(rots_np),
         offset_mm=f(np.asarray(offsets).reshape(len(keep), 3)),
@@ -181,6 +196,7 @@ def build(skeleton: Skeleton, bones: tuple[str, ...] | None = None) -> Kinematic
         root_translation=trans,
         root_slots=root_slots,
         channel_names=tuple(channel_names),
+        marker_rows=rows,
     )
 
 
@@ -205,9 +221,7 @@ def joint_positions(kin: Kinematics, channels, root=None):
     units and angle unit), or None for zero translation and rotation.
     """
     channels = jnp.asarray(channels)
-    theta = _gather(channels, kin.slot_channels) * kin.radians_per_unit  # (B, 3)
-    slot_R = _elementary(kin.slot_E, kin.slot_K, theta)  # (B, 3, 3, 3)
-    local = slot_R[:, 2] @ slot_R[:, 1] @ slot_R[:, 0]  # C_b M_b C_bᵀ
+    local = _local_rotations(kin, channels)
     if root is None:
         R_root = kin.root_axis_rot @ kin.root_axis_rot.T
         origin = kin.root_offset_mm
@@ -221,10 +235,35 @@ def joint_positions(kin: Kinematics, channels, root=None):
     rotations, ends = [], []
     for i, p in enumerate(kin.parents):
         Rp, start = (R_root, origin) if p < 0 else (rotations[p], ends[p])
-        R = Rp @ local[i]
+        R = Rp if local[i] is None else Rp @ local[i]  # None: a bone without motion channels
         rotations.append(R)
         ends.append(start + R @ kin.offset_mm[i])
-    return jnp.stack([origin] + ends)
+    return jnp.stack([jnp.broadcast_to(origin, ends[0].shape if ends else origin.shape)] + ends)
+
+
+def _local_rotations(kin: Kinematics, channels) -> list:
+    """Per bone ``C_b M_b C_bᵀ`` (3, 3), or None for a bone without motion channels.
+
+    Slots are filled in order (absent ones last), so the bones are grouped by
+    how many they have and each group's product is one batched op: no
+    identity factors are multiplied, no channel is gathered twice."""
+    counts = [sum(c >= 0 for c in slots) for slots in kin.slot_channels]
+    local: list = [None] * len(counts)
+    eye = jnp.eye(3, dtype=kin.slot_E.dtype)
+    for n in (1, 2, 3):
+        bones = np.asarray([b for b, c in enumerate(counts) if c == n])
+        if not len(bones):
+            continue
+        R = None
+        for k in range(n):
+            chan = np.asarray([kin.slot_channels[b][k] for b in bones])
+            theta = (channels[..., chan] * kin.radians_per_unit)[..., None, None]  # (g, 1, 1)
+            E, K = kin.slot_E[bones, k], kin.slot_K[bones, k]
+            S = E + jnp.cos(theta) * (eye - E) + jnp.sin(theta) * K  # (g, 3, 3)
+            R = S if R is None else S @ R  # M = S_{n-1} ··· S_0: slot 0 applied first
+        for i, b in enumerate(bones):
+            local[b] = R[..., i, :, :]
+    return local
 
 
 def marker_rows(kin: Kinematics, markers=MARKERS) -> tuple[int, ...]:
@@ -233,10 +272,10 @@ def marker_rows(kin: Kinematics, markers=MARKERS) -> tuple[int, ...]:
 
 def markers(kin: Kinematics, channels, root=None):
     """The 15 markers (15, 3) in mm for one pose (see :func:`joint_positions`)."""
-    rows = np.asarray(marker_rows(kin))
+    rows = np.asarray(kin.marker_rows or marker_rows(kin))
     return joint_positions(kin, channels, root)[rows]
 
 
 def build_markers(skeleton: Skeleton) -> Kinematics:
     """Kinematics pruned to the bones the 15 markers need (faster)."""
-    return build(skeleton, tuple(b for _, b, e in MARKERS if b != "root"))
+    return build(skeleton, markers=MARKERS)

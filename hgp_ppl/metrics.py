@@ -9,16 +9,22 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def marker_error_mm(markers_mm, truth_mm, mask=None):
-    """Mean Euclidean distance (mm) over markers; ``(..., M, 3)`` -> ``(...)``."""
-    d = jnp.linalg.norm(jnp.asarray(markers_mm) - jnp.asarray(truth_mm), axis=-1)
+    """Mean Euclidean distance (mm) over markers; ``(..., M, 3)`` -> ``(...)``.
+
+    NumPy in, NumPy out (scoring on the host compiles nothing); JAX arrays,
+    traced ones included, give a JAX array."""
+    xp = jnp if any(isinstance(a, jax.Array) for a in (markers_mm, truth_mm, mask)) else np
+    d = xp.linalg.norm(xp.asarray(markers_mm) - xp.asarray(truth_mm), axis=-1)
     if mask is None:
         return d.mean(-1)
-    mask = jnp.broadcast_to(jnp.asarray(mask, d.dtype), d.shape)
-    return jnp.sum(d * mask, -1) / jnp.sum(mask, -1)
+    mask = xp.broadcast_to(xp.asarray(mask, d.dtype), d.shape)
+    return xp.sum(d * mask, -1) / xp.sum(mask, -1)
 
 
 #: Marker groups for per-body-part errors (the groups of docs/combined-pose.md).
@@ -35,10 +41,9 @@ def three_errors_mm(particle_points, weights, expected_points, truth, mask=None)
     """Per frame (optimistic, weighted, expected) errors, batched over frames:
     ``particle_points`` (F, N, M, d), ``weights`` (F, N), ``expected_points``
     (F, M, d), ``truth`` (F, M, d), ``mask`` (F, M) or None."""
-    import numpy as np
-
-    m = None if mask is None else jnp.asarray(mask)[:, None, :]
-    err = np.asarray(marker_error_mm(particle_points, jnp.asarray(truth)[:, None], m))
+    particle_points, expected_points, truth = (np.asarray(a) for a in (particle_points, expected_points, truth))
+    mask = None if mask is None else np.asarray(mask)
+    err = marker_error_mm(particle_points, truth[:, None], None if mask is None else mask[:, None, :])
     w = np.asarray(weights) / np.sum(weights, axis=1, keepdims=True)
-    exp = np.asarray(marker_error_mm(expected_points, truth, None if mask is None else jnp.asarray(mask)))
+    exp = marker_error_mm(expected_points, truth, mask)
     return err.min(1), (w * err).sum(1), exp

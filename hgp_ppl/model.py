@@ -37,7 +37,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .acclaim import Skeleton
-from .gp import Posterior, posterior, predict, stack_posteriors
+from .arrays import to_device
+from .gp import Posterior, posterior, predict, predict_mean, stack_posteriors
 from .kernels import RBFBiasParams
 from .kinematics import MARKER_NAMES, build_markers
 from .observation import Markers3D, Observation
@@ -53,7 +54,7 @@ def _gauss_logpdf(x, mean, var):
 
 
 def _params(k) -> RBFBiasParams:
-    return RBFBiasParams(*(jnp.asarray(v) for v in k))
+    return RBFBiasParams(*to_device(tuple(k)))
 
 
 def node_posteriors(tr: TrainedHGPLVM) -> tuple[dict, Posterior]:
@@ -63,22 +64,21 @@ def node_posteriors(tr: TrainedHGPLVM) -> tuple[dict, Posterior]:
     for name in tree.names:
         if name == tree.root:
             continue
-        X = jnp.asarray(tr.latents[name])
+        X = tr.latents[name]
         if tree.is_leaf(name):
             Y = (tr.poses[:, tr.leaf_channels[name]] - tr.leaf_mean[name]) / tr.leaf_scale[name]
-            out[name] = posterior(_params(tr.kernels[name]), X, jnp.asarray(Y), tr.leaf_mean[name],
-                                  tr.leaf_scale[name])
+            out[name] = posterior(_params(tr.kernels[name]), X, Y, tr.leaf_mean[name], tr.leaf_scale[name])
         else:
             Y = np.concatenate([tr.latents[c] for c in tree.children(name)], axis=1)
             mu = Y.mean(0)
-            out[name] = posterior(_params(tr.kernels[name]), X, jnp.asarray(Y - mu), mu, 1.0)
+            out[name] = posterior(_params(tr.kernels[name]), X, Y - mu, mu, 1.0)
     Yroot = np.concatenate([tr.latents[c] for c in tree.children(tree.root)], axis=1)
     roots = []
     for a, act in enumerate(tr.activities):
         lo, hi = act.rows
         Y, X = Yroot[lo:hi], tr.root_latents[a]
         mu = Y.mean(0)
-        roots.append(posterior(_params(tr.root_kernels[a]), jnp.asarray(X), jnp.asarray(Y - mu), mu, 1.0))
+        roots.append(posterior(_params(tr.root_kernels[a]), X, Y - mu, mu, 1.0))
     return out, stack_posteriors(roots)
 
 
@@ -99,17 +99,18 @@ class HGPLVM(PyTreeModel):
         self._layout = layout = pose_layout(skeleton)
         with jax.enable_x64(True):
             posts, root_post = node_posteriors(trained)
-        # Posteriors were computed in float64; store them in the default dtype.
-        cast = lambda t: jax.tree.map(lambda v: jnp.asarray(np.asarray(v)), t)
+        # Posteriors were computed in float64; store them in the default dtype
+        # (converted on the host: see hgp_ppl.arrays).
+        cast = lambda t: to_device(jax.tree.map(np.asarray, t))
         self.posteriors = {n: cast(p) for n, p in posts.items()}
         self.root_posterior = cast(root_post)
         n_max = max(len(x) for x in trained.root_latents)
-        self.root_mask = jnp.asarray(np.stack([np.arange(n_max) < len(x) for x in trained.root_latents]),
-                                     dtype=self.root_posterior.X.dtype)
-        self.root_count = jnp.asarray([len(x) for x in trained.root_latents], self.root_posterior.X.dtype)
+        dtype = self.root_posterior.X.dtype
+        self.root_mask = to_device(np.stack([np.arange(n_max) < len(x) for x in trained.root_latents]), dtype)
+        self.root_count = to_device(np.asarray([len(x) for x in trained.root_latents]), dtype)
         xs = trained.root_latents
-        self.root_latents_all = jnp.asarray(np.concatenate(xs))
-        self.root_activity_all = jnp.asarray(np.concatenate([np.full(len(x), a) for a, x in enumerate(xs)]),
+        self.root_latents_all = to_device(np.concatenate(xs))
+        self.root_activity_all = to_device(np.concatenate([np.full(len(x), a) for a, x in enumerate(xs)]),
                                              jnp.int32)
         self.kinematics = build_markers(skeleton)
         self.observation_model = observation_model or Markers3D()
@@ -365,11 +366,11 @@ class HGPLVM(PyTreeModel):
 
     def decode(self, position: dict):
         """Latents -> 50-D pose (degrees): each leaf's conditional mean."""
-        pose = jnp.zeros(self.pose_dim)
-        for leaf, channels in self.leaf_channels:
-            mu, _ = self.pose_conditional(leaf, position[leaf])
-            pose = pose.at[np.asarray(channels)].set(mu)
-        return pose
+        means = [predict_mean(self.posteriors[leaf], jnp.asarray(position[leaf])) for leaf, _ in self.leaf_channels]
+        # Pose entry i is entry order[i] of the leaves' outputs, concatenated
+        # (a gather: a scatter per leaf runs element by element under vmap on CPU).
+        order = np.argsort(np.concatenate([np.asarray(c, int) for _, c in self.leaf_channels]))
+        return jnp.concatenate(means, -1)[..., order]
 
     def log_likelihood(self, position: dict, observation: Observation):
         """log p(observation | position): decode, kinematics, observation model."""
@@ -392,7 +393,7 @@ class HGPLVM(PyTreeModel):
 
     def training_markers(self):
         """Markers (N, 15, 3) of the training poses, the reference for reconstruction."""
-        return jax.vmap(self.markers)(jnp.asarray(self.trained.poses))
+        return self.markers_batch(jnp.asarray(self.trained.poses))
 
     def reconstruction_error_mm(self):
         """Per training frame: marker error of decoding its own learned latents."""

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -49,9 +50,25 @@ class PyTreeModel:
         other.observation_model = observation_model
         return other
 
+    def markers_batch(self, poses):
+        """:meth:`markers` of poses (..., 50) -> (..., 15, 3) mm, as one compiled
+        call with the model as its argument (op by op, the kinematics of a
+        batch took seconds to dispatch)."""
+        return _markers_batch(self, jnp.asarray(poses))
+
     def markers(self, pose):
         """The shared kinematics: pose (50,) -> 15 markers (15, 3) in mm, zero root."""
         pose = jnp.asarray(pose)
-        channels = jnp.zeros(pose.shape[:-1] + (self.num_kinematic_channels,), pose.dtype)
-        channels = channels.at[..., np.asarray(self.kinematic_index)].set(pose)
-        return markers(self.kinematics, channels)
+        # A gather (channel <- pose entry, 0 where the pose has none), not a
+        # scatter: under vmap a scatter runs element by element on CPU.
+        source = np.zeros(self.num_kinematic_channels, int)
+        source[np.asarray(self.kinematic_index)] = np.arange(len(self.kinematic_index)) + 1
+        padded = jnp.concatenate([jnp.zeros(pose.shape[:-1] + (1,), pose.dtype), pose], -1)
+        return markers(self.kinematics, padded[..., source])
+
+
+@jax.jit
+def _markers_batch(model, poses):
+    flat = poses.reshape((-1, poses.shape[-1]))
+    out = jax.vmap(model.markers)(flat)
+    return out.reshape(poses.shape[:-1] + out.shape[-2:])

@@ -12,6 +12,7 @@ frame's mask says which markers are observed.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import jax
@@ -44,7 +45,7 @@ def synthesise(model, trial: Trial, *, observation_model, masks, noise_mm: float
     drawn from ``key`` (default 0 for 3D, 10 mm for 2D).  Masks must be 0/1
     (DataError otherwise); a non-finite point is unobserved (see
     :func:`hgp_ppl.observation.observe`)."""
-    truth = np.asarray(jax.vmap(model.markers)(jnp.asarray(trial.poses, jnp.float32)))
+    truth = np.asarray(model.markers_batch(jnp.asarray(trial.poses, jnp.float32)))
     n = truth.shape[0]
     masks = np.asarray(masks, dtype=np.float32)
     if masks.shape != (n, len(MARKER_NAMES)):
@@ -59,8 +60,15 @@ def synthesise(model, trial: Trial, *, observation_model, masks, noise_mm: float
     if two_d:  # the subject moves along z by its true root translation
         tz = trial.skeleton.root_order.index("tz")
         shifted[..., 2] += (trial.root[:, tz] * trial.skeleton.mm_per_unit)[:, None]
-    image = np.asarray(jax.vmap(lambda m: observation_model.render(m))(jnp.asarray(shifted)))
     noise_mm = (10.0 if two_d else 0.0) if noise_mm is None else float(noise_mm)
-    points = image + noise_mm * np.asarray(jax.random.normal(key, image.shape))
-    observations = jax.vmap(observe)(jnp.asarray(points, jnp.float32), jnp.asarray(masks))
-    return Synthesised(truth_markers=truth, image=image, points=points, masks=masks, observations=observations)
+    image, points, observations = _render(observation_model, jnp.asarray(shifted), jnp.asarray(masks), key,
+                                          jnp.float32(noise_mm))
+    return Synthesised(truth_markers=truth, image=np.asarray(image), points=np.asarray(points), masks=masks,
+                       observations=observations)
+
+
+@partial(jax.jit, static_argnums=0)  # one compiled call: op by op this took a second or two
+def _render(observation_model, shifted, masks, key, noise_mm):
+    image = jax.vmap(observation_model.render)(shifted)
+    points = image + noise_mm * jax.random.normal(key, image.shape, image.dtype)
+    return image, points, jax.vmap(observe)(points, masks)

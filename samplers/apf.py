@@ -57,8 +57,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 
-from . import _checks, base, resampling
+from . import _checks, base, resampling, sharding
 
 NOISE_SCHEDULES = ("cumulative", "layer")
 
@@ -74,7 +75,7 @@ class APFConfig:
     noise: str = "cumulative"  # or "layer"
     respect_missing: bool = True
     crossover: bool = True
-    bisection_steps: int = 60
+    bisection_steps: int = 30  # bisection in log β over [1e-9, 1e9]: 30 halvings leave it within 4e-8 (relative)
 
     def __post_init__(self):
         """Check every option (ValueError saying what was expected) and normalise
@@ -147,8 +148,23 @@ class APFInfo(NamedTuple):
 
 
 def permute(rng_key, latents):
-    """Crossover by sampling without replacement: the N latents of a node, permuted."""
-    return latents[jax.random.permutation(rng_key, latents.shape[0])]
+    """Crossover by sampling without replacement: the N latents of a node, permuted
+    (uniformly at random: :func:`random_permutation`)."""
+    return latents[random_permutation(rng_key, latents.shape[0])]
+
+
+def random_permutation(rng_key, n: int):
+    """A uniformly random permutation of ``range(n)`` (int32 indices).
+
+    The ranks of n random 32-bit keys (ties broken by index), found by
+    comparing every pair: O(n²) work that vectorises, where a sort (what
+    ``jax.random.permutation`` does) runs element by element on CPU and was
+    the largest cost of a layer."""
+    u = jax.random.bits(rng_key, (n,), jnp.uint32)
+    i = jnp.arange(n)
+    before = (u[None, :] < u[:, None]) | ((u[None, :] == u[:, None]) & (i[None, :] < i[:, None]))
+    rank = jnp.sum(before, axis=1)  # rank[i]: where particle i's latent goes
+    return jnp.sum(jnp.where(rank[None, :] == i[:, None], i[None, :], 0), axis=1)  # its inverse
 
 
 def no_crossover(rng_key, latents):
@@ -157,9 +173,22 @@ def no_crossover(rng_key, latents):
 
 def gaussian(rng_key, values, sd):
     """Dispersion: values + sd · N(0, I) (values: an array or a PyTree of them)."""
-    leaves, treedef = jax.tree.flatten(values)
-    keys = [rng_key] if len(leaves) == 1 else list(jax.random.split(rng_key, len(leaves)))
-    return jax.tree.unflatten(treedef, [v + sd * jax.random.normal(k, jnp.shape(v)) for v, k in zip(leaves, keys)])
+    flat, unravel = ravel_pytree(values)  # one draw for the whole PyTree: a draw costs more than its size
+    return unravel(flat + sd * jax.random.normal(rng_key, flat.shape, flat.dtype))
+
+
+def _crossover_level(crossover, rng_key, latents: dict) -> dict:
+    """``crossover`` applied to every node of ``latents`` with its own key,
+    vmapped over the nodes of equal shape (one call, e.g. one sort, per shape)."""
+    groups: dict = {}
+    for node, v in latents.items():
+        groups.setdefault(jnp.shape(v), []).append(node)
+    out = {}
+    for g, (shape, nodes) in enumerate(groups.items()):
+        keys = jax.random.split(jax.random.fold_in(rng_key, g), len(nodes))
+        crossed = jax.vmap(crossover)(keys, jnp.stack([latents[n] for n in nodes]))
+        out.update({n: crossed[i] for i, n in enumerate(nodes)})
+    return out
 
 
 def _shifted(loglik):
@@ -284,13 +313,18 @@ class Kernel:
 
     def __call__(self, rng_key, state: APFState, model):
         """Weigh layer ``state.layer``, resample, and back off into the next layer."""
+        return self.back_off(rng_key, state, model, self.weigh(state, model))
+
+    def back_off(self, rng_key, state: APFState, model, weighed):
+        """Resample the particles of ``state`` by ``weighed`` (what :meth:`weigh`
+        returned for it) and back off into the next layer."""
         h = base.as_hierarchy(model)
         cfg = self.config
         N, R = cfg.num_particles, cfg.num_layers
         names = h.nodes
         root = names[0]
         k_res, k_noise, k_perm = jax.random.split(rng_key, 3)
-        can, in_f, eff, w, beta, none = self.weigh(state, model)
+        can, in_f, eff, w, beta, none = weighed
         ess = 1.0 / jnp.sum(w**2)
         idx = self.resample(k_res, w, N)
         chosen = jax.tree.map(lambda v: v[idx], eff)
@@ -299,24 +333,31 @@ class Kernel:
         nxt = self._frontier(h, depths[jnp.minimum(state.layer + 1, R - 1)], can)
         var = jnp.asarray(cfg.noise_variances())[state.layer]
         sd = jnp.sqrt(var)
-        noise_keys = dict(zip(names, jax.random.split(k_noise, len(names))))
-        perm_keys = dict(zip(names, jax.random.split(k_perm, len(names))))
         crossover = self.crossover if cfg.crossover else no_crossover
 
-        # The root is dispersed where it is searched; every node below it,
-        # newly searched, starts from its conditional mean given its new parent.
+        # Level by level, top-down: the root is dispersed where it is searched;
+        # every node below it, newly searched, starts from its conditional mean
+        # given its parent's new latent, is dispersed and crossed over; a node
+        # still searched keeps its latent, dispersed.  One dispersion and one
+        # (node-batched) crossover per level: random draws are the costly part
+        # of a layer on CPU, and each call is one.
         new = dict(chosen)
-        new[root] = jax.tree.map(lambda a, b: jnp.where(nxt[root], a, b),
-                                 self.disperse(noise_keys[root], chosen[root], sd), chosen[root])
-
-        def visit(node, mean, var_, pos, carry):
-            kept = nxt[node] & in_f[node]
-            fresh = nxt[node] & ~in_f[node]
-            kept_value = self.disperse(noise_keys[node], chosen[node], sd)
-            fresh_value = crossover(perm_keys[node], self.disperse(noise_keys[node], mean, sd))
-            return jnp.where(kept, kept_value, jnp.where(fresh, fresh_value, chosen[node])), carry
-
-        new, _ = h.walk(new, comps, visit, batched=True)
+        for depth, level in enumerate(h.levels):
+            if depth == 0:
+                start = {root: chosen[root]}
+                fresh = {root: jnp.asarray(False)}
+            else:
+                fresh, start = {}, {}
+                for node in level:
+                    mean, _ = jax.vmap(h.conditional, in_axes=(None, 0, 0))(node, new[h.parent(node)], comps)
+                    fresh[node] = nxt[node] & ~in_f[node]
+                    start[node] = jnp.where(fresh[node], mean, chosen[node])
+            moved = self.disperse(jax.random.fold_in(k_noise, depth), start, sd)
+            crossed = _crossover_level(crossover, jax.random.fold_in(k_perm, depth), moved) if depth else moved
+            for node in level:
+                kept = nxt[node] & in_f[node]
+                new[node] = jnp.where(nxt[node] & fresh[node], crossed[node],
+                                      jnp.where(kept, moved[node], chosen[node]))
         free = h.free_parameters
         k_free = jax.random.fold_in(k_noise, len(names))
         for key, (name, free_sd) in zip(jax.random.split(k_free, max(1, len(free))), free.items()):
@@ -367,7 +408,7 @@ def _run(kernel, model, rng_key, observation):
     return run(kernel, model, rng_key, observation)
 
 
-@partial(jax.jit, static_argnums=0)
+@sharding.shard_frames  # jitted; the frames split over every device (samplers/sharding.py)
 @base.counted("apf.run_frames")
 def _run_frames(kernel, model, rng_keys, observations):
     model = base.resolve(model)

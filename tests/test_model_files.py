@@ -465,12 +465,12 @@ def test_fuzzed_archives_load_finitely_or_raise_parse_error(base, tmp_path, data
             arrays.pop(key)
         elif how == "rename":
             arrays[data.draw(st.sampled_from(keys + ["latents/nowhere", "junk"]), label="to")] = arrays.pop(key)
-        elif how == "dtype":
+        elif how == "dtype" and x.dtype != object:  # an earlier "object" mutation holds None: no cast of it exists
             arrays[key] = x.astype(data.draw(st.sampled_from(DTYPES), label="dtype"))
         elif how == "shape":
             shape = data.draw(st.lists(st.integers(0, 90), min_size=0, max_size=3), label="shape")
             arrays[key] = np.resize(x, tuple(shape))
-        elif how == "value" and x.size:
+        elif how == "value" and x.size and x.dtype != object:
             y = x.astype(np.float64)
             y.flat[data.draw(st.integers(0, x.size - 1), label="at")] = data.draw(
                 st.sampled_from([np.nan, np.inf, -np.inf, 1e30, -1e30, 0.0, -1.0, 60.0]), label="value")
