@@ -7,12 +7,12 @@ from hgp_ppl import load_trial
 from hgp_ppl.data import splice
 from hgp_ppl.errors import DataError
 from hgp_ppl.experiments import combined_pose, occlusion
-from hgp_ppl.gpdm import GPDMConfig
 from hgp_ppl.pose import LEAF_BONES
-from hgp_ppl.training import FitConfig
 
-REDUCED = {"test": "35_01:1:358:24", "seeds": 1, "particles": 60, "layers": 8, "progress": False,
-           "fit_config": FitConfig(iterations=150), "gpdm_config": GPDMConfig(iterations=100)}
+# The paper's settings on every 2nd test frame, 2 seeds: training and search
+# take seconds now, and with 15 frames and 1 seed the orderings were within
+# the noise of one run (the §5.3 one flipped when the random streams changed).
+REDUCED = {"test": "35_01:1:358:8", "seeds": 2, "progress": False}
 
 
 @pytest.fixture(scope="module")
