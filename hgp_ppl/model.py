@@ -60,26 +60,31 @@ def _params(k) -> RBFBiasParams:
 def node_posteriors(tr: TrainedHGPLVM) -> tuple[dict, Posterior]:
     """Every non-root node's GP posterior, and the roots' posteriors stacked
     (one per activity, padded to the longest), in float64."""
-    tree, out = tr.tree, {}
+    tree, nodes = tr.tree, {}
     for name in tree.names:
         if name == tree.root:
             continue
         X = tr.latents[name]
         if tree.is_leaf(name):
             Y = (tr.poses[:, tr.leaf_channels[name]] - tr.leaf_mean[name]) / tr.leaf_scale[name]
-            out[name] = posterior(_params(tr.kernels[name]), X, Y, tr.leaf_mean[name], tr.leaf_scale[name])
+            nodes[name] = (_params(tr.kernels[name]), X, Y, tr.leaf_mean[name], tr.leaf_scale[name])
         else:
             Y = np.concatenate([tr.latents[c] for c in tree.children(name)], axis=1)
             mu = Y.mean(0)
-            out[name] = posterior(_params(tr.kernels[name]), X, Y - mu, mu, 1.0)
+            nodes[name] = (_params(tr.kernels[name]), X, Y - mu, mu, np.ones(Y.shape[1]))
     Yroot = np.concatenate([tr.latents[c] for c in tree.children(tree.root)], axis=1)
     roots = []
     for a, act in enumerate(tr.activities):
         lo, hi = act.rows
         Y, X = Yroot[lo:hi], tr.root_latents[a]
         mu = Y.mean(0)
-        roots.append(posterior(_params(tr.root_kernels[a]), X, Y - mu, mu, 1.0))
-    return out, stack_posteriors(roots)
+        roots.append((_params(tr.root_kernels[a]), X, Y - mu, mu, np.ones(Y.shape[1])))
+    return _posteriors(nodes, roots)
+
+
+@jax.jit  # every node in one compiled call: per node, each call was traced, lowered and looked up
+def _posteriors(nodes: dict, roots: list):
+    return {n: posterior(*args) for n, args in nodes.items()}, stack_posteriors([posterior(*a) for a in roots])
 
 
 @jax.tree_util.register_pytree_node_class
