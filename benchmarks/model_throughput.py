@@ -3,8 +3,9 @@
 Training: the two §5.1 cycles (``86_07:2052:2212:4`` and ``91_26:1288:1448:4``,
 80 frames, two roots) with 1000 L-BFGS iterations (GPmat's count; the library's
 default, ``FitConfig.iterations``, is 300).  A 1-iteration fit is timed first:
-the set-up, the XLA compilation of the objective and its gradient (every
-``fit`` call compiles afresh) and one iteration, so "optimisation" is the full
+the set-up, the XLA compilation of the training loop (the first ``fit`` of
+a structure compiles it; later fits of the same shapes in one process reuse it)
+and one iteration, so "optimisation" is the full
 fit minus that.  An earlier 1-iteration fit takes the one-time costs of the
 first call (imports, helper compilations), reported on their own.
 
