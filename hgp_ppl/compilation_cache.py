@@ -54,8 +54,8 @@ MIN_COMPILE_SECONDS = 0.0
 FAST_COMPILE_FLAGS = ("--xla_backend_optimization_level=1",)
 
 
-def prefer_fast_compilation() -> bool:
-    """Add :data:`FAST_COMPILE_FLAGS` to ``$XLA_FLAGS`` unless it sets them already.
+def prefer_fast_compilation(flags: tuple[str, ...] = FAST_COMPILE_FLAGS) -> bool:
+    """Add ``flags`` (:data:`FAST_COMPILE_FLAGS`) to ``$XLA_FLAGS`` unless it sets them already.
 
     XLA reads ``$XLA_FLAGS`` once, when JAX first starts a backend, so this
     works only before that (the CLI and the test suite call it first thing);
@@ -65,13 +65,13 @@ def prefer_fast_compilation() -> bool:
 
     if is_off(os.environ.get("HGP_PPL_FAST_COMPILE", "on")):
         return False
-    flags = os.environ.get("XLA_FLAGS", "")
-    missing = [f for f in FAST_COMPILE_FLAGS if f.split("=")[0] not in flags]
+    current = os.environ.get("XLA_FLAGS", "")
+    missing = [f for f in flags if f.split("=")[0] not in current]
     if missing:
         backend_started = "jax" in sys.modules and _backend_started()
         if backend_started:
             return False
-        os.environ["XLA_FLAGS"] = " ".join([flags, *missing]).strip()
+        os.environ["XLA_FLAGS"] = " ".join([current, *missing]).strip()
     return True
 
 

@@ -9,11 +9,14 @@ import pytest
 
 from hgp_ppl.compilation_cache import enable_compilation_cache, prefer_fast_compilation
 
-# Compile as the CLI does: XLA's cheaper code generation (set before JAX starts
-# its backend; subprocesses inherit it) and the persistent compilation cache,
-# so that a program compiled here is loaded, not compiled again, by the CLI
-# subprocesses of the tests and by the next run of the suite.
-prefer_fast_compilation()
+# The suite compiles hundreds of programs and runs each briefly, so it asks XLA
+# for the cheapest code generation (LLVM -O0, the older fusion emitters): a
+# fresh clone's suite took 10 min with the CLI's -O1 and 6 min with these, same
+# tests, same results.  The trainers pin their own options, so models train as
+# in the CLI.  Set before JAX starts its backend; CLI subprocesses inherit it.
+# The persistent compilation cache is shared with those subprocesses and with
+# the next run of the suite.
+prefer_fast_compilation(("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false"))
 enable_compilation_cache()
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "cmu"

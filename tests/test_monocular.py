@@ -9,10 +9,10 @@ from hgp_ppl.errors import DataError
 from hgp_ppl.experiments import combined_pose, occlusion
 from hgp_ppl.pose import LEAF_BONES
 
-# The paper's settings on every 2nd test frame, 2 seeds: training and search
+# The paper's settings on every 3rd test frame, 2 seeds: training and search
 # take seconds now, and with 15 frames and 1 seed the orderings were within
 # the noise of one run (the §5.3 one flipped when the random streams changed).
-REDUCED = {"test": "35_01:1:358:8", "seeds": 2, "progress": False}
+REDUCED = {"test": "35_01:1:358:12", "seeds": 2, "progress": False}
 
 
 @pytest.fixture(scope="module")

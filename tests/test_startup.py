@@ -157,3 +157,29 @@ def test_the_option_also_follows_the_subcommand(capsys, tmp_path, monkeypatch):
     assert cli.main(["--compilation-cache", "off", "noop"]) == 0
     assert cli.main(["noop", "--compilation-cache", str(tmp_path)]) == 0
     assert seen == [None, "off", str(tmp_path)]
+
+
+def test_fast_compilation_flags_are_added_before_the_backend_starts_and_never_override():
+    code = """
+        import os, json
+        from hgp_ppl.compilation_cache import prefer_fast_compilation
+        before = prefer_fast_compilation(("--xla_backend_optimization_level=1",))
+        flags = os.environ.get("XLA_FLAGS", "")
+        import jax
+        jax.numpy.ones(2).block_until_ready()  # the backend starts, reading the flags
+        after = prefer_fast_compilation(("--xla_cpu_use_fusion_emitters=false",))
+        print(json.dumps([before, flags, after, os.environ.get("XLA_FLAGS", "")]))
+    """
+    import json
+
+    base = {"XLA_FLAGS": "", "HGP_PPL_FAST_COMPILE": "on"}  # _python starts from this process's environment
+
+    out = json.loads(_python(code, env=base).stdout.strip().splitlines()[-1])
+    # Added before the backend starts; too late (False, nothing changed) after it.
+    assert out == [True, "--xla_backend_optimization_level=1", False, "--xla_backend_optimization_level=1"]
+    # A value the user set is kept, not overridden or doubled.
+    mine = _python(code, env={**base, "XLA_FLAGS": "--xla_backend_optimization_level=3"}).stdout.splitlines()[-1]
+    assert json.loads(mine)[1] == "--xla_backend_optimization_level=3"
+    # HGP_PPL_FAST_COMPILE=off: XLA's defaults.
+    off = json.loads(_python(code, env={**base, "HGP_PPL_FAST_COMPILE": "off"}).stdout.splitlines()[-1])
+    assert off[0] is False and off[1] == ""
