@@ -379,7 +379,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return done.code if isinstance(done.code, int) else (0 if done.code is None else 2)
     prefer_fast_compilation()  # before JAX starts its backend: XLA reads its flags once
     use_compilation_cache(args)
-    return run_guarded(args._run, args, prog=args._prog)
+    try:
+        return run_guarded(args._run, args, prog=args._prog)
+    finally:  # the kept traced searches are the command's, not the caller's (cli.main in a Python session)
+        if "samplers.sharding" in sys.modules:
+            sys.modules["samplers.sharding"].enable_export_cache(None)
 
 
 if __name__ == "__main__":

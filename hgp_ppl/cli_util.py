@@ -239,7 +239,12 @@ def use_compilation_cache(args: argparse.Namespace, stream: TextIO | None = None
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", CompilationCacheWarning)
-        enable_compilation_cache(getattr(args, "compilation_cache", None))
+        folder = enable_compilation_cache(getattr(args, "compilation_cache", None))
+    # Beside the compiled programs, the traced ones (samplers/sharding.py): a
+    # second run then skips tracing the search too.
+    from samplers.sharding import enable_export_cache
+
+    enable_export_cache(None if folder is None else folder / "exported")
     for w in caught:
         if issubclass(w.category, CompilationCacheWarning):
             print(f"{PROG}: warning: {one_line(w.message)}", file=stream or sys.stderr)

@@ -144,6 +144,9 @@ class APFInfo(NamedTuple):
     no_finite_likelihood: jax.Array  # bool: no particle's likelihood was finite; the weights fell back to equal
 
 
+jax.export.register_namedtuple_serialization(APFInfo, serialized_name="samplers.apf.APFInfo")  # samplers.sharding
+
+
 # ---------------------------------------------------------------- operators
 
 

@@ -242,6 +242,10 @@ class Result(NamedTuple):
     components: jax.Array
 
 
+# The result's types have names that jax.export can serialise (samplers.sharding).
+jax.export.register_namedtuple_serialization(Result, serialized_name="samplers.base.Result")
+
+
 class Sampler(NamedTuple):
     name: str
     init: Callable

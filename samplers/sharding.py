@@ -22,12 +22,27 @@ runs the sampler's own frame-vmapped search on its block of frames
   arrays.
 
 See docs/gpus.md.
+
+**Exported programs** (:func:`enable_export_cache`, on in the ``hgp-ppl``
+command line): the persistent compilation cache spares XLA's compilation, not
+JAX's tracing and lowering, which for the APF take about 2 s of every new
+process.  With a folder set, the one-device search is also kept there as a
+serialised :mod:`jax.export` program, keyed by the sampler's settings, the
+shapes of its arguments, the JAX version, ``$XLA_FLAGS`` and the source of
+``hgp_ppl`` and ``samplers``; the next process loads it instead of tracing.  A
+setting that has no stable name (a lambda as an operator) or a result type
+that cannot be serialised is simply not kept.  Like the compilation cache it
+is trusted code: keep it in a folder only you can write.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import os
 from collections.abc import Callable
 from functools import partial, wraps
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -84,6 +99,80 @@ def _gathered(x):
     return x
 
 
+# ---------------------------------------------------------------- exported programs
+
+_EXPORT_FOLDER: Path | None = None
+_LOADED: dict = {}  # (folder, key) -> jitted call of the exported program, this process
+_SOURCE_HASH: list = []
+
+
+def enable_export_cache(folder) -> None:
+    """Keep one-device searches in ``folder`` as exported programs (None: off)."""
+    global _EXPORT_FOLDER
+    _EXPORT_FOLDER = None if folder is None else Path(folder)
+
+
+def _stable_name(x):
+    """A name for ``x`` that is the same in every process, or None."""
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        parts = [_stable_name(getattr(x, f.name)) for f in dataclasses.fields(x)]
+        return None if None in parts else f"{type(x).__qualname__}({', '.join(parts)})"
+    if callable(x):
+        name = f"{getattr(x, '__module__', '?')}.{getattr(x, '__qualname__', '?')}"
+        return None if "<" in name else name
+    text = repr(x)
+    return None if " at 0x" in text else text
+
+
+def _source_hash() -> str:
+    if not _SOURCE_HASH:
+        h = hashlib.sha256()
+        for package in ("hgp_ppl", "samplers"):
+            root = Path(__file__).resolve().parent.parent / package
+            for path in sorted(root.rglob("*.py")):
+                h.update(str(path.relative_to(root.parent)).encode())
+                h.update(path.read_bytes())
+        _SOURCE_HASH.append(h.hexdigest())
+    return _SOURCE_HASH[0]
+
+
+def _export_key(batched, static, leaves, treedef) -> str | None:
+    name, structure = _stable_name(static), str(treedef)
+    if name is None or " at 0x" in structure:
+        return None
+    avals = [(tuple(np.shape(v)), str(jax.numpy.result_type(v))) for v in leaves]
+    text = "\n".join([f"{batched.__module__}.{batched.__qualname__}", name, structure, repr(avals), jax.__version__,
+                      os.environ.get("XLA_FLAGS", ""), jax.default_backend(), _source_hash()])
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def _exported_call(batched, static, args):
+    """The result of ``batched(static, *args)`` through a kept exported program,
+    or None when it cannot be kept (then the caller runs it the usual way)."""
+    try:
+        leaves, treedef = jax.tree.flatten(args)
+        key = _export_key(batched, static, leaves, treedef)
+        if key is None:
+            return None
+        call = _LOADED.get((_EXPORT_FOLDER, key))
+        if call is None:
+            path = _EXPORT_FOLDER / f"{batched.__module__}-{key}.jax-export"
+            if path.is_file():
+                exported = jax.export.deserialize(bytearray(path.read_bytes()))
+            else:
+                flat = lambda *xs: batched(static, *jax.tree.unflatten(treedef, xs))
+                exported = jax.export.export(jax.jit(flat))(*leaves)
+                data = exported.serialize()
+                _EXPORT_FOLDER.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_suffix(f".tmp{os.getpid()}")
+                tmp.write_bytes(data)
+                os.replace(tmp, path)  # complete or absent, never half written
+            call = _LOADED[(_EXPORT_FOLDER, key)] = jax.jit(exported.call)
+        return call(*leaves)
+    except (ImportError, ValueError, TypeError, OSError):  # not serialisable here: run it the usual way
+        return None
+
+
 def shard_frames(batched: Callable) -> Callable:
     """``batched(static, model, keys, observations)``, a (not jitted) search
     vmapped over the leading frame axis of ``keys`` and ``observations``, as a
@@ -96,6 +185,10 @@ def shard_frames(batched: Callable) -> Callable:
     def run(static, model, keys, observations):
         devices = jax.devices()
         if len(devices) == 1:
+            if _EXPORT_FOLDER is not None and jax.process_count() == 1:
+                out = _exported_call(batched, static, (model, keys, observations))
+                if out is not None:
+                    return out
             return single(static, model, keys, observations)
         mesh = frame_mesh(devices)
         n = jax.tree.leaves(observations)[0].shape[0]

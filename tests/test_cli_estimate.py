@@ -78,3 +78,29 @@ def test_estimate_renders_the_test_trial_on_the_models_skeleton(model, data_dir,
     # --skeleton still overrides: 35 is looked up, and is not there.
     assert cli.main([*argv, "--skeleton", "35"]) == 2
     assert "35.asf" in capsys.readouterr().err and len(seen) == 1
+
+
+def test_a_second_run_loads_the_kept_search_and_answers_the_same(model_file, tmp_path):
+    from samplers import sharding
+
+    def run(cache, name):
+        out = tmp_path / name
+        assert cli.main(["--compilation-cache", str(cache), "estimate", "--model", str(model_file), "--test",
+                         "35_01:1:100:12", "--particles", "30", "--layers", "4", "--json", str(out), "--quiet"]) == 0
+        r = json.loads(out.read_text())
+        return {k: v for k, v in r.items() if k not in ("seconds", "compile_seconds")}
+
+    cache = tmp_path / "cache"
+    first = run(cache, "first.json")
+    kept = sorted((cache / "exported").glob("samplers.apf-*.jax-export"))
+    assert len(kept) == 1  # the traced search, kept beside the compiled programs
+    sharding._LOADED.clear()  # as in a new process: the program comes from the file
+    assert run(cache, "second.json") == first  # the same program: the same answer, bit for bit
+    # No cache at all: the search compiled from a plain jit, which XLA may fuse
+    # and round differently (bit-for-bit at the CLI's flags, last bits at the suite's).
+    off = run("off", "off.json")
+    assert off["frames"] == first["frames"] and off["logdensity_evaluations"] == first["logdensity_evaluations"]
+    for key in ("optimistic_error_mm", "weighted_error_mm", "expected_error_mm"):
+        assert off["per_frame"][key] == pytest.approx(first["per_frame"][key], rel=1e-4)
+    assert sorted((cache / "exported").glob("*.jax-export")) == kept
+    assert sharding._EXPORT_FOLDER is None  # the command's setting does not outlive it
