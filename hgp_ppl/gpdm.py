@@ -37,7 +37,7 @@ from .kinematics import MARKER_NAMES, build_markers
 from .observation import Markers3D
 from .optimise import minimise
 from .pose import pose_layout
-from .pytree_model import PyTreeModel
+from .pytree_model import ComponentTarget, PyTreeModel
 from .state import GPDMConfig, TrainedGPDM
 from .training import gaussian_columns_log_density, gp_log_marginal_likelihood, pca_embed
 
@@ -234,18 +234,8 @@ class GPDMModel(PyTreeModel):
 
 
 @jax.tree_util.register_pytree_node_class
-class GPDMActivity:
+class GPDMActivity(ComponentTarget):
     """The GPDM baseline given one activity: a plain target."""
-
-    def __init__(self, model: GPDMModel, activity):
-        self.model, self.activity = model, activity
-
-    def tree_flatten(self):
-        return (self.model, self.activity), None
-
-    @classmethod
-    def tree_unflatten(cls, _, children):
-        return cls(*children)
 
     def sample_prior(self, rng_key):
         return self.model.sample_prior(rng_key)
@@ -259,9 +249,6 @@ class GPDMActivity:
     def log_likelihood(self, position, observation):
         m = self.model
         return m.observation_model.log_likelihood(m.markers(self.decode(position)), observation, position)
-
-    def logdensity(self, position, observation):
-        return self.log_prior(position) + self.log_likelihood(position, observation)
 
 
 # ---------------------------------------------------------------- files

@@ -43,7 +43,7 @@ from .kernels import RBFBiasParams
 from .kinematics import MARKER_NAMES, build_markers
 from .observation import Markers3D, Observation
 from .pose import markers_moved_by, pose_layout
-from .pytree_model import PyTreeModel
+from .pytree_model import ComponentTarget, PyTreeModel
 from .state import TrainedHGPLVM
 
 LOG_2PI = float(np.log(2 * np.pi))
@@ -411,18 +411,8 @@ class HGPLVM(PyTreeModel):
 
 
 @jax.tree_util.register_pytree_node_class
-class ActivityTarget:
+class ActivityTarget(ComponentTarget):
     """The H-GPLVM given one activity: a plain target (see :mod:`samplers.base`)."""
-
-    def __init__(self, model: HGPLVM, activity):
-        self.model, self.activity = model, activity
-
-    def tree_flatten(self):
-        return (self.model, self.activity), None
-
-    @classmethod
-    def tree_unflatten(cls, _, children):
-        return cls(*children)
 
     def sample_prior(self, rng_key) -> dict:
         return self.model.sample(rng_key, self.activity)
@@ -435,6 +425,3 @@ class ActivityTarget:
 
     def decode(self, position: dict):
         return self.model.decode(position)
-
-    def logdensity(self, position: dict, observation):
-        return self.log_prior(position) + self.log_likelihood(position, observation)

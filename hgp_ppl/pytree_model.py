@@ -67,6 +67,26 @@ class PyTreeModel:
         return markers(self.kinematics, padded[..., source])
 
 
+class ComponentTarget:
+    """A model given one mixture component (activity), as a plain target (see
+    :mod:`samplers.base`): the PyTree plumbing and the log-density its
+    subclasses share.  A subclass gives ``sample_prior``, ``log_prior``,
+    ``log_likelihood`` and ``decode``, and registers itself as a PyTree."""
+
+    def __init__(self, model, activity):
+        self.model, self.activity = model, activity
+
+    def tree_flatten(self):
+        return (self.model, self.activity), None
+
+    @classmethod
+    def tree_unflatten(cls, _, children):
+        return cls(*children)
+
+    def logdensity(self, position, observation):
+        return self.log_prior(position) + self.log_likelihood(position, observation)
+
+
 @jax.jit
 def _markers_batch(model, poses):
     flat = poses.reshape((-1, poses.shape[-1]))

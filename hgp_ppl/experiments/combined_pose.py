@@ -16,7 +16,16 @@ import numpy as np
 from ..data import load_trial, splice
 from ..observation import Orthographic2D
 from ..pose import LEAF_BONES
-from .protocol import CAMERA, COMBINED_POSE, NINE_POINTS, WAVE_DONOR, marker_mask, trained_models, trial_spec
+from .protocol import (
+    CAMERA,
+    COMBINED_POSE,
+    NINE_POINTS,
+    WAVE_DONOR,
+    marker_mask,
+    protocol_with_test,
+    trained_models,
+    trial_spec,
+)
 from .report import monocular_plots
 from .runner import ERRORS, StageTimes, run_over_training_seeds
 
@@ -28,12 +37,9 @@ def combined_pose(*, data_dir=None, test=None, seeds: int = 5, particles: int = 
 
     ``test``: the walk as a trial spec (text or a parsed ``(name, frames)`` pair;
     default the protocol's)."""
-    spec = trial_spec(test or COMBINED_POSE.test)
-    protocol = dataclasses.replace(COMBINED_POSE, test=spec.text, seeds=seeds, particles=particles,
-                                   layers=layers)
+    protocol, walk = protocol_with_test(COMBINED_POSE, test, seeds=seeds, particles=particles, layers=layers,
+                                      data_dir=data_dir)
     times = StageTimes()
-    # The test frames first: a frame the file lacks fails in a second, not after training.
-    walk = load_trial(spec.name, spec.frames, skeleton=protocol.skeleton, data_dir=data_dir)
     donor = trial_spec(WAVE_DONOR)
     wave = load_trial(donor.name, donor.frames, skeleton=protocol.skeleton, data_dir=data_dir)
     trial = splice(walk, wave, LEAF_BONES["left_arm"], name=f"{walk.name} waving")

@@ -10,8 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from ..data import load_trial
-from .protocol import NOVEL_POSE, PAPER_NOVEL_POSE, trained_models, trial_spec
+from .protocol import NOVEL_POSE, PAPER_NOVEL_POSE, protocol_with_test, trained_models
 from .report import novel_pose_plots, reference_errors
 from .runner import StageTimes, run_over_training_seeds
 
@@ -23,11 +22,9 @@ def novel_pose(*, data_dir=None, test=None, seeds: int = 5, particles: int = 100
 
     ``test``: the test frames as a trial spec (text or a parsed ``(name, frames)``
     pair; default the protocol's)."""
-    spec = trial_spec(test or NOVEL_POSE.test)
-    protocol = dataclasses.replace(NOVEL_POSE, test=spec.text, seeds=seeds, particles=particles, layers=layers)
+    protocol, test_trial = protocol_with_test(NOVEL_POSE, test, seeds=seeds, particles=particles, layers=layers,
+                                      data_dir=data_dir)
     times = StageTimes()
-    # The test frames first: a frame the file lacks fails in a second, not after training.
-    test_trial = load_trial(spec.name, spec.frames, skeleton=protocol.skeleton, data_dir=data_dir)
     first = trained_models(protocol, data_dir=data_dir, progress=progress, use_cache=use_cache, times=times,
                            fit_config=fit_config, gpdm_config=gpdm_config)
     hg, _, _, cached = first

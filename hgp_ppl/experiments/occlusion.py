@@ -13,10 +13,17 @@ import dataclasses
 
 import numpy as np
 
-from ..data import load_trial
 from ..kinematics import MARKER_NAMES
 from ..observation import Orthographic2D
-from .protocol import CAMERA, OCCLUSION, RIGHT_ARM, TRUNCATE_MM, marker_mask, trained_models, trial_spec
+from .protocol import (
+    CAMERA,
+    OCCLUSION,
+    RIGHT_ARM,
+    TRUNCATE_MM,
+    marker_mask,
+    protocol_with_test,
+    trained_models,
+)
 from .report import monocular_plots
 from .runner import ERRORS, StageTimes, run_over_training_seeds
 
@@ -29,11 +36,9 @@ def occlusion(*, data_dir=None, test=None, seeds: int = 5, particles: int = 100,
 
     ``test``: the test frames as a trial spec (text or a parsed ``(name, frames)``
     pair; default the protocol's)."""
-    spec = trial_spec(test or OCCLUSION.test)
-    protocol = dataclasses.replace(OCCLUSION, test=spec.text, seeds=seeds, particles=particles, layers=layers)
+    protocol, trial = protocol_with_test(OCCLUSION, test, seeds=seeds, particles=particles, layers=layers,
+                                      data_dir=data_dir)
     times = StageTimes()
-    # The test frames first: a frame the file lacks fails in a second, not after training.
-    trial = load_trial(spec.name, spec.frames, skeleton=protocol.skeleton, data_dir=data_dir)
     first = trained_models(protocol, data_dir=data_dir, progress=progress, use_cache=use_cache, times=times,
                            fit_config=fit_config, gpdm_config=gpdm_config)
     hg, _, _, cached = first

@@ -125,6 +125,18 @@ TRAINING_MODULES = ("hgp_ppl.training", "hgp_ppl.gpdm", "hgp_ppl.gp", "hgp_ppl.k
                     "hgp_ppl.optimise", "hgp_ppl.state")
 
 
+def protocol_with_test(base: Protocol, test, *, seeds: int, particles: int, layers: int,
+                       data_dir=None) -> tuple[Protocol, object]:
+    """``base`` with this run's test frames (``test``, a trial spec, or the
+    protocol's) and search settings, and the test trial, loaded before anything
+    is trained: a frame the file lacks fails in a second, not after training."""
+    from ..data import load_trial
+
+    spec = trial_spec(test or base.test)
+    protocol = dataclasses.replace(base, test=spec.text, seeds=seeds, particles=particles, layers=layers)
+    return protocol, load_trial(spec.name, spec.frames, skeleton=protocol.skeleton, data_dir=data_dir)
+
+
 def training_code_hash() -> str:
     """SHA-256 of the source of :data:`TRAINING_MODULES`; a module that is not
     there (an optional one) is recorded as absent, not an error."""
