@@ -151,14 +151,6 @@ class GPDMModel(PyTreeModel):
         return self._host(self._gpdms, "training record")
 
     @property
-    def skeleton(self) -> Skeleton:
-        return self._host(self._skeleton, "skeleton")
-
-    @property
-    def layout(self):
-        return self._host(self._layout, "pose layout")
-
-    @property
     def activities(self) -> tuple[str, ...]:
         return tuple(g.name for g in self.gpdms)
 

@@ -149,14 +149,6 @@ class HGPLVM(PyTreeModel):
         """The training record (latents, kernels, poses, activities): host side only."""
         return self._host(self._trained, "training record")
 
-    @property
-    def skeleton(self) -> Skeleton:
-        return self._host(self._skeleton, "skeleton")
-
-    @property
-    def layout(self):
-        return self._host(self._layout, "pose layout")
-
     # ------------------------------------------------------------ files
 
     def save(self, path, extra: dict | None = None) -> None:

@@ -44,6 +44,16 @@ class PyTreeModel:
                                  f"and has no {what}: use the model you built or loaded")
         return value
 
+    @property
+    def skeleton(self):
+        """The skeleton the model renders on: host side only."""
+        return self._host(self._skeleton, "skeleton")
+
+    @property
+    def layout(self):
+        """The pose layout (:class:`~hgp_ppl.pose.PoseLayout`): host side only."""
+        return self._host(self._layout, "pose layout")
+
     def with_observation_model(self, observation_model):
         """The same trained model with another observation model (shares arrays)."""
         other = copy.copy(self)

@@ -38,7 +38,7 @@ def combined_pose(*, data_dir=None, test=None, seeds: int = 5, particles: int = 
     ``test``: the walk as a trial spec (text or a parsed ``(name, frames)`` pair;
     default the protocol's)."""
     protocol, walk = protocol_with_test(COMBINED_POSE, test, seeds=seeds, particles=particles, layers=layers,
-                                      data_dir=data_dir)
+                                        data_dir=data_dir)
     times = StageTimes()
     donor = trial_spec(WAVE_DONOR)
     wave = load_trial(donor.name, donor.frames, skeleton=protocol.skeleton, data_dir=data_dir)

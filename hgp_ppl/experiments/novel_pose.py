@@ -23,7 +23,7 @@ def novel_pose(*, data_dir=None, test=None, seeds: int = 5, particles: int = 100
     ``test``: the test frames as a trial spec (text or a parsed ``(name, frames)``
     pair; default the protocol's)."""
     protocol, test_trial = protocol_with_test(NOVEL_POSE, test, seeds=seeds, particles=particles, layers=layers,
-                                      data_dir=data_dir)
+                                              data_dir=data_dir)
     times = StageTimes()
     first = trained_models(protocol, data_dir=data_dir, progress=progress, use_cache=use_cache, times=times,
                            fit_config=fit_config, gpdm_config=gpdm_config)

@@ -37,7 +37,7 @@ def occlusion(*, data_dir=None, test=None, seeds: int = 5, particles: int = 100,
     ``test``: the test frames as a trial spec (text or a parsed ``(name, frames)``
     pair; default the protocol's)."""
     protocol, trial = protocol_with_test(OCCLUSION, test, seeds=seeds, particles=particles, layers=layers,
-                                      data_dir=data_dir)
+                                         data_dir=data_dir)
     times = StageTimes()
     first = trained_models(protocol, data_dir=data_dir, progress=progress, use_cache=use_cache, times=times,
                            fit_config=fit_config, gpdm_config=gpdm_config)
