@@ -159,15 +159,19 @@ def permute(rng_key, latents):
 def random_permutation(rng_key, n: int):
     """A uniformly random permutation of ``range(n)`` (int32 indices).
 
-    The ranks of n random 32-bit keys (ties broken by index), found by
-    comparing every pair: O(n²) work that vectorises, where a sort (what
-    ``jax.random.permutation`` does) runs element by element on CPU and was
-    the largest cost of a layer."""
-    u = jax.random.bits(rng_key, (n,), jnp.uint32)
-    i = jnp.arange(n)
-    before = (u[None, :] < u[:, None]) | ((u[None, :] == u[:, None]) & (i[None, :] < i[:, None]))
-    rank = jnp.sum(before, axis=1)  # rank[i]: where particle i's latent goes
-    return jnp.sum(jnp.where(rank[None, :] == i[:, None], i[None, :], 0), axis=1)  # its inverse
+    The ranks of n random keys, found by comparing every pair: O(n²) work
+    that vectorises, where a sort (what ``jax.random.permutation`` does) runs
+    element by element on CPU and was the largest cost of a layer.  Each key
+    is 32 random bits with its low bits replaced by the index, so keys are
+    distinct (ties broken by index) and one comparison per pair decides.  The
+    ranks are themselves the permutation: the inverse of a uniformly random
+    permutation is one too, and inverting cost a second O(n²) pass."""
+    low = max(1, (n - 1).bit_length())
+    if low > 16:  # keep at least 16 random bits above the index
+        return jax.random.permutation(rng_key, n).astype(jnp.int32)
+    i = jnp.arange(n, dtype=jnp.uint32)
+    u = (jax.random.bits(rng_key, (n,), jnp.uint32) & jnp.uint32(~((1 << low) - 1) & 0xFFFFFFFF)) | i
+    return jnp.sum(u[None, :] < u[:, None], axis=1, dtype=jnp.int32)
 
 
 def no_crossover(rng_key, latents):

@@ -125,6 +125,20 @@ def test_crossover_permutes_each_new_node_and_keeps_n(model, frames):
     np.testing.assert_array_equal(a.particles["root"], b.particles["root"])
 
 
+def test_random_permutation_is_a_uniform_permutation():
+    """Every n gives a permutation of range(n); over many keys each value lands
+    in each position equally often (a chi-square test at n = 5, 4000 draws:
+    the 1e-4 quantile of chi-square with 16 degrees of freedom is about 46)."""
+    for n in (1, 2, 5, 100, 129):
+        p = np.asarray(apf.random_permutation(jax.random.PRNGKey(n), n))
+        np.testing.assert_array_equal(np.sort(p), np.arange(n))
+    draws = jax.vmap(lambda k: apf.random_permutation(k, 5))(jax.random.split(jax.random.PRNGKey(0), 4000))
+    counts = np.zeros((5, 5))
+    np.add.at(counts, (np.tile(np.arange(5), 4000), np.asarray(draws).ravel()), 1)
+    expected = 4000 / 5
+    assert np.sum((counts - expected) ** 2 / expected) < 46
+
+
 def test_same_seed_same_result(small_apf, frames):
     _, obs = frames
     one = jax.tree.map(lambda x: x[1], obs)
