@@ -345,6 +345,20 @@ class HGPLVM(PyTreeModel):
                              total)
         return total + self.observation_model.log_prior(position)
 
+    # ------------------------------------------------------------ backed-off targets
+
+    def backed_off(self, depth: int, *, bandwidth: float | None = None):
+        """This model with every edge into tree depth ``depth`` cut, so that
+        any sampler can recombine body parts (:mod:`hgp_ppl.backed_off`):
+        each node at that depth gets a kernel-density prior over its training
+        latents (``bandwidth``, default the root's), the conditionals below it
+        stay.  ``depth = 0`` is the model itself."""
+        from .backed_off import BackedOff, check_depth
+
+        if check_depth(self, depth) == 0:
+            return self
+        return BackedOff(self, depth, bandwidth)
+
     # ------------------------------------------------------------ the target (mixture over activities)
 
     def component(self, activity) -> ActivityTarget:

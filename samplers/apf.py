@@ -363,8 +363,10 @@ class Kernel:
             crossed = _crossover_level(crossover, jax.random.fold_in(k_perm, depth), moved) if depth else moved
             for node in level:
                 kept = nxt[node] & in_f[node]
-                new[node] = jnp.where(nxt[node] & fresh[node], crossed[node],
-                                      jnp.where(kept, moved[node], chosen[node]))
+                # tree.map: a flat hierarchy's one node is a whole position PyTree
+                new[node] = jax.tree.map(
+                    lambda x, m, c, f=nxt[node] & fresh[node], k=kept: jnp.where(f, x, jnp.where(k, m, c)),
+                    crossed[node], moved[node], chosen[node])
         free = h.free_parameters
         k_free = jax.random.fold_in(k_noise, len(names))
         for key, (name, free_sd) in zip(jax.random.split(k_free, max(1, len(free))), free.items()):
