@@ -307,6 +307,8 @@ _LAZY: dict[str, str] = {  # built-ins, imported on first use
     "apf": "samplers.apf:make",
     "emcee": "samplers.emcee:make",
     "smc": "samplers.smc:make",
+    "nuts": "samplers.mcmc:make_nuts",
+    "mala": "samplers.mcmc:make_mala",
 }
 
 

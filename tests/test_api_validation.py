@@ -165,8 +165,8 @@ def test_prepare_turns_a_samplers_bad_option_into_a_data_error(model):
         prepare(model, "apf", options={"sigma": -1})
     with pytest.raises(DataError, match=r"^sampler 'emcee': num_walkers must be an integer"):
         prepare(model, "emcee", options={"num_walkers": 40.5})
-    with pytest.raises(DataError, match=r"unknown sampler 'nuts'"):
-        prepare(model, "nuts")
+    with pytest.raises(DataError, match=r"unknown sampler 'nope'"):
+        prepare(model, "nope")
 
 
 def test_prepare_refuses_a_request_that_cannot_fit_in_memory(model):

@@ -35,7 +35,7 @@ def test_estimate_missing_markers_and_bad_input(model_file, capsys):
                    "--layers", "3", "--missing", "rshoulder,relbow,rwrist", "--quiet"])
     assert rc == 0
     capsys.readouterr()
-    for argv in (["--missing", "elbow"], ["--sampler", "nuts"], ["--test", "35_01:1:9999:4"], ["--particles", "1"]):
+    for argv in (["--missing", "elbow"], ["--sampler", "nope"], ["--test", "35_01:1:9999:4"], ["--particles", "1"]):
         rc = cli.main(["estimate", "--model", str(model_file), "--test", "35_01:1:30:12", "--quiet", *argv])
         err = capsys.readouterr().err.strip().splitlines()
         assert rc == 2 and len(err) == 1, argv
