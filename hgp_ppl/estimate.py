@@ -78,6 +78,12 @@ class Estimate:
     observed_points: np.ndarray | None = field(repr=False, default=None)  # (F, 15, d) as observed (noisy)
     image_truth: np.ndarray | None = field(repr=False, default=None)  # (F, 15, d) noiseless
     mask: np.ndarray | None = field(repr=False, default=None)  # (F, 15)
+    refine: str = "none"  # the refinement after the search (hgp_ppl.refine.METHODS)
+    refine_evaluations: int = 0  # its log-density evaluations (included in logdensity_evaluations)
+    refine_seconds: float = 0.0  # the refinement over all frames, after compilation
+    refine_compile_seconds: float = field(repr=False, default=0.0)
+    chains: np.ndarray | None = field(repr=False, default=None)  # MCMC samplers: (F, chains, draws, D), see _chains
+    chain_components: np.ndarray | None = field(repr=False, default=None)  # (F, chains): each chain's activity
 
     def to_json(self) -> dict:
         """The ``hgp-ppl estimate --json`` shape."""
@@ -95,6 +101,9 @@ class Estimate:
             "logdensity_evaluations": int(self.logdensity_evaluations),
             "seconds": float(self.seconds),
             "compile_seconds": float(self.compile_seconds),
+            "refine": self.refine,
+            "refine_evaluations": int(self.refine_evaluations),
+            "refine_seconds": float(self.refine_seconds),
             "parts": {part: {k: float(np.mean(v)) for k, v in errs.items()} for part, errs in self.parts.items()},
             **({"reprojection_error_mm": {k: float(np.mean(v)) for k, v in self.reprojection.items()}}
                if self.reprojection else {}),
@@ -267,6 +276,86 @@ def _search(s, keys, obs, progress: bool):
     return jax.tree.map(lambda *xs: np.concatenate(xs), *results), seconds, compile_seconds
 
 
+#: Folded into the estimate's key for the refinement's keys: the search's keys stay as they were.
+REFINE_KEY = 0x5EF1
+
+
+def refine_config(refine: str, options: dict | None = None):
+    """The :class:`~hgp_ppl.refine.RefineConfig` of ``refine`` (one of
+    :data:`hgp_ppl.refine.METHODS`) and its options; DataError otherwise."""
+    from .refine import METHODS, config_of
+
+    if not isinstance(refine, str) or refine not in METHODS:
+        raise DataError(f"refine {refine!r}: expected one of {', '.join(METHODS)}")
+    try:
+        return config_of(refine, options)
+    except (TypeError, ValueError) as err:
+        raise DataError(f"refine {refine!r}: {err}") from err
+
+
+def _refine_search(model, res, keys, obs, config, progress: bool):
+    """:func:`hgp_ppl.refine.refine_frames` over the search's frames in the same
+    chunks as :func:`_search` (one padded shape, one compilation);
+    ``(refined result, extra evaluations (F,), seconds, compile seconds)``."""
+    from tqdm.auto import tqdm
+
+    from .refine import refine_frames
+
+    n = len(keys)
+    devices = jax.device_count()
+    size = max(1, min(CHUNK, -(-n // (2 * devices)))) * devices
+    chunks = [np.arange(lo, min(lo + size, n)) for lo in range(0, n, size)]
+    padded = [np.concatenate([i, np.full(size - len(i), i[-1])]) for i in chunks]
+    chunk_seconds, results, extras = [], [], []
+    bar = tqdm(total=n, desc=f"refine ({config.method})", unit="frame", disable=not progress)
+    for idx, pad in zip(chunks, padded):
+        take = lambda x, p=pad: np.asarray(x)[p]
+        start = time.perf_counter()
+        r, extra = jax.block_until_ready(refine_frames(model, jax.tree.map(take, res), jax.tree.map(take, obs),
+                                                       keys[pad], config))
+        chunk_seconds.append(time.perf_counter() - start)
+        keep = len(idx)
+        results.append(jax.tree.map(lambda x, k=keep: np.asarray(x)[:k], r))
+        extras.append(np.asarray(extra)[:keep])
+        bar.update(keep)
+    bar.close()
+    typical = float(np.median(chunk_seconds[1:])) if len(chunk_seconds) > 1 else 0.0
+    compile_seconds = max(0.0, chunk_seconds[0] - typical)
+    seconds = float(np.sum(chunk_seconds)) - compile_seconds
+    return (jax.tree.map(lambda *xs: np.concatenate(xs), *results), np.concatenate(extras), seconds,
+            compile_seconds)
+
+
+def _chains(res):
+    """The search's Markov chains, (F, chains, draws, D), and each chain's
+    activity (F, chains), for R-hat and ESS; (None, None) for a sampler whose
+    result is not a set of chains.
+
+    NUTS and MALA (:mod:`samplers.mcmc`): their particles are the kept draws
+    in (chain, draw) order, so the decoded poses reshape to (F, K, S, 50)
+    (``info.active`` has one column per chain).  emcee: ``info.chain``, the
+    walkers after every step, flattened position vectors, walkers as chains
+    (the latent coordinates: decoding every step's walkers would cost more
+    than the search)."""
+    info = res.info
+    comps = np.asarray(res.components)
+    if hasattr(info, "integration_steps") and hasattr(info, "active"):
+        poses = np.asarray(res.poses)
+        k = int(np.shape(info.active)[-1])
+        if k < 1 or poses.shape[1] % k:
+            return None, None
+        s = poses.shape[1] // k
+        return poses.reshape(poses.shape[0], k, s, poses.shape[-1]), comps.reshape(comps.shape[0], k, s)[..., 0]
+    chain = getattr(info, "chain", None)
+    if chain is not None:
+        leaves = [np.asarray(v) for v in jax.tree.leaves(chain)]  # (F, T, W, ...) each
+        flat = np.concatenate([v.reshape(v.shape[:3] + (-1,)) for v in leaves], axis=-1)
+        if comps.shape[1] != flat.shape[2]:
+            return None, None
+        return np.swapaxes(flat, 1, 2), comps  # (F, W, T, D), (F, W)
+    return None, None
+
+
 def _warn_unweighed(sampler: str, frame_numbers, res) -> None:
     """Warn (:class:`EstimateWarning`) naming the frames that could not be weighed."""
     frames = np.asarray(frame_numbers)
@@ -319,6 +408,8 @@ def estimate(
     options: dict | None = None,
     progress: bool = True,
     prepared=None,
+    refine: str = "none",
+    refine_options: dict | None = None,
 ) -> Estimate:
     """Estimate every frame of ``trial`` independently and score it.
 
@@ -334,13 +425,27 @@ def estimate(
     ``sampler``, ``particles``, ``layers``, ``observation`` and ``options`` are
     taken as given to it).  ``seed``: an integer in [0, 2³² − 1].
 
+    ``refine``: a final stage on every frame's result (one of
+    :data:`hgp_ppl.refine.METHODS`, ``refine_options`` its
+    :class:`~hgp_ppl.refine.RefineConfig` options; docs/refinement.md), keyed
+    from ``seed`` apart from the search, so the search is the same with or
+    without it; then the refined result is scored, its evaluations are added
+    to ``logdensity_evaluations`` (and reported as ``refine_evaluations``)
+    and its time is ``refine_seconds`` (compilation apart).  A bad method or
+    option, or a model without leaves (the GPDM), is a DataError.
+
     Frames that cannot be weighed are kept and reported by an
     :class:`EstimateWarning` naming them (see the module docstring)."""
     seed = check_seed(seed)
+    refine_cfg = refine_config(refine, refine_options)
     if prepared is None:
         prepared = prepare(model, sampler, particles=particles, layers=layers, observation=observation,
                            options=options)
     model, s = prepared
+    if refine_cfg.method != "none":
+        from .refine import hgplvm_of
+
+        hgplvm_of(model, refine_cfg.method)  # before the search: a GPDM fails now
     sampler = s.name
     obs_model = model.observation_model
     if masks is None:
@@ -350,7 +455,15 @@ def estimate(
     truth, image, masks = syn.truth_markers, syn.image, syn.masks
     two_d = obs_model.dims == 2
     res, seconds, compile_seconds = _search(s, jax.random.split(key, len(truth)), syn.observations, progress)
+    chains, chain_components = _chains(res)
     _warn_unweighed(sampler, trial.frame_numbers, res)
+    refine_evaluations, refine_seconds, refine_compile = 0, 0.0, 0.0
+    if refine_cfg.method != "none":
+        keys = jax.random.split(jax.random.fold_in(key, REFINE_KEY), len(truth))
+        res, extra, refine_seconds, refine_compile = _refine_search(model, res, keys, syn.observations, refine_cfg,
+                                                                    progress)
+        refine_evaluations = int(np.sum(extra))
+        _warn_unweighed(f"{sampler} + {refine_cfg.method} refinement", trial.frame_numbers, res)
     pm = np.asarray(model.markers_batch(res.poses))
     em = np.asarray(model.markers_batch(res.expected_pose))
     w = res.weights / res.weights.sum(1, keepdims=True)
@@ -389,4 +502,10 @@ def estimate(
         observed_points=syn.points,
         image_truth=image,
         mask=masks,
+        refine=refine_cfg.method,
+        refine_evaluations=refine_evaluations,
+        refine_seconds=refine_seconds,
+        refine_compile_seconds=refine_compile,
+        chains=chains,
+        chain_components=chain_components,
     )
