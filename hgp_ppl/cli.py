@@ -62,6 +62,9 @@ DEFAULT_ITERATIONS = 300
 #: written out so that ``--help`` imports no experiment (a test checks the two agree).
 REPRODUCE_EXPERIMENTS = ("novel-pose", "combined-pose", "occlusion")
 
+#: ``--refine`` choices: :data:`hgp_ppl.refine.METHODS`, written out for the same reason.
+REFINE_METHODS = ("none", "latent", "pose", "pose-apf")
+
 
 class Command(NamedTuple):
     help: str
@@ -246,9 +249,25 @@ def configure_estimate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--observation", choices=("3d", "2d"), default="3d",
                    help="3d markers, or their orthographic (z, y) image (default 3d)")
     p.add_argument("--missing", default="", metavar="MARKER,...", help="markers to leave out of the observation")
+    p.add_argument("--backed-off", type=int, default=0, metavar="DEPTH",
+                   help="run the sampler on the model with every edge into this tree depth cut, each node there "
+                   "given a kernel-density prior over its training latents, so any sampler can recombine body "
+                   "parts (default 0: the model itself; 1: the root's children; 2: the leaves)")
+    p.add_argument("--refine", choices=REFINE_METHODS, default="none",
+                   help="after the search, refine the best particles: 'latent' optimises the leaf latents, "
+                   "'pose' the 50-D pose under the leaf GPs' predictive, 'pose-apf' a final annealed "
+                   "dispersion and resampling in pose space (default none); its evaluations are counted")
     p.add_argument("--json", metavar="FILE", help="write the result as JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no per-frame table")
     add_data_dir(p)
+
+
+def _backed_off(model, depth: int, prog: str):
+    """``model.backed_off(depth)``, a bad depth a UsageError."""
+    try:
+        return model.backed_off(depth)
+    except ValueError as err:
+        raise UsageError(f"--backed-off: {err}", prog=prog) from None
 
 
 def run_estimate(args: argparse.Namespace) -> int:
@@ -272,11 +291,12 @@ def run_estimate(args: argparse.Namespace) -> int:
     model = HGPLVM.load(args.model)
     # The hypotheses are rendered on the model's skeleton; the truth should be too, unless asked otherwise.
     skeleton = model.skeleton if args.skeleton is None else args.skeleton
+    model = _backed_off(model, args.backed_off, prog)
     trial = load_trial_spec(args.test, skeleton=skeleton, data_dir=args.data_dir)
     check_cli_output(args.json, "--json", trial.skeleton.path, trial.motion.path, trial.source_skeleton.path)
     result = estimate(model, trial, sampler=args.sampler, particles=args.particles, layers=args.layers,
                       seed=args.seed, observation=args.observation, missing=missing,
-                      progress=not args.quiet)
+                      progress=not args.quiet, refine=args.refine)
     out = result.to_json()
     if not args.quiet:
         print(f"{'frame':>7} {'optimistic':>11} {'weighted':>9} {'expected':>9}   (mm)")
@@ -286,7 +306,9 @@ def run_estimate(args: argparse.Namespace) -> int:
     print(f"{args.sampler}: {len(out['frames'])} frames, mean optimistic {out['optimistic_error_mm']:.1f} mm, "
           f"weighted {out['weighted_error_mm']:.1f} mm, expected pose {out['expected_error_mm']:.1f} mm; "
           f"{out['logdensity_evaluations']} log-density evaluations, {out['seconds']:.1f} s "
-          f"(+ {out['compile_seconds']:.1f} s compilation)")
+          f"(+ {out['compile_seconds']:.1f} s compilation)"
+          + (f"; refinement '{out['refine']}': {out['refine_evaluations']} of those evaluations, "
+             f"{out['refine_seconds']:.1f} s" if out.get("refine", "none") != "none" else ""))
     if args.json:
         text = dumps_json(out, args.json)  # strict JSON: a NaN is an error, not an invalid file
         with output_stream(args.json) as fh:
@@ -341,6 +363,96 @@ def run_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- compare
+
+
+def _list_arg(kind: Callable, what: str):
+    """argparse type: a comma-separated list of ``kind`` values."""
+    def parse(text: str):
+        items = [t.strip() for t in text.split(",") if t.strip()]
+        if not items:
+            raise argparse.ArgumentTypeError(f"expected a comma-separated list of {what}, got {text!r}")
+        try:
+            return [kind(t) for t in items]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a comma-separated list of {what}, got {text!r}") from None
+    return parse
+
+
+def configure_compare(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", required=True, metavar="MODEL", help="a model file from 'hgp-ppl train'")
+    p.add_argument("--test", required=True, type=lambda text: (text, trial_spec_arg(text)),
+                   metavar="TRIAL:START:STOP:STEP", help="the frames, each independently")
+    p.add_argument("--samplers", type=_list_arg(str, "sampler names"), default=["apf", "emcee", "smc"],
+                   metavar="S,...", help="registered samplers (default apf,emcee,smc; also nuts, mala, ...)")
+    p.add_argument("--budgets", type=_list_arg(int, "integers"), default=[1000, 4000], metavar="B,...",
+                   help="log-density evaluations per frame (default 1000,4000): the APF's B/10 particles × 10 "
+                   "layers, which every other sampler spends its own way")
+    p.add_argument("--seeds", type=int, default=1, metavar="K", help="seeds 0..K-1 (default 1)")
+    p.add_argument("--backed-off", type=_list_arg(int, "tree depths"), default=[0], metavar="D,...",
+                   help="tree depths at which the model is backed off (see 'estimate --backed-off'; default 0)")
+    p.add_argument("--refine", type=_list_arg(str, "refinement methods"), default=["none"], metavar="M,...",
+                   help=f"refinements after the search, of {', '.join(REFINE_METHODS)} (default none)")
+    p.add_argument("--observation", choices=("3d", "2d"), default="3d",
+                   help="3d markers, or their orthographic (z, y) image (default 3d)")
+    p.add_argument("--missing", default="", metavar="MARKER,...", help="markers to leave out of the observation")
+    p.add_argument("--json", metavar="FILE", help="write every run as JSON here")
+    p.add_argument("--plots", metavar="DIR", help="write the error-against-evaluations figures (PNG) here")
+    p.add_argument("--quiet", action="store_true", help="no progress bars, no per-run lines")
+    add_data_dir(p)
+
+
+def run_compare(args: argparse.Namespace) -> int:
+    from .compare import compare, format_table, plot_error_vs_evaluations
+    from .estimate import parse_missing
+    from .model import HGPLVM
+
+    prog = f"{PROG} compare"
+    bad = [m for m in args.refine if m not in REFINE_METHODS]
+    if bad:
+        raise UsageError(f"--refine: {bad[0]!r} is not one of {', '.join(REFINE_METHODS)}", prog=prog)
+    if args.seeds < 1:
+        raise UsageError("--seeds must be at least 1", prog=prog)
+    spec_text, spec = args.test
+    missing = [m for m in args.missing.split(",") if m]
+    parse_missing(missing)
+    check_cli_output(args.json, "--json", args.model, make_parents=True)
+    if args.plots:
+        check_output_dir(args.plots, what="--plots")
+    model = HGPLVM.load(args.model)
+    for d in args.backed_off:
+        _backed_off(model, d, prog)
+    trial = load_trial_spec(spec, skeleton=model.skeleton, data_dir=args.data_dir)
+
+    def row(run):
+        if not args.quiet:
+            print(f"{run['sampler']:<8} backed-off {run['backed_off']} refine {run['refine']:<8} budget "
+                  f"{run['budget']:>6} seed {run['seed']}: optimistic {run['optimistic_error_mm']:.1f} mm, "
+                  f"expected {run['expected_error_mm']:.1f} mm, {run['logdensity_evaluations']} evaluations, "
+                  f"{run['seconds']:.1f} s", flush=True)
+
+    result = compare(model, trial, samplers=args.samplers, budgets=args.budgets, seeds=args.seeds,
+                     backed_off=args.backed_off, refine=args.refine, observation=args.observation, missing=missing,
+                     progress=not args.quiet, on_run=row, test=spec_text)
+    print(format_table(result))
+    if args.plots:
+        from pathlib import Path
+
+        Path(args.plots).mkdir(parents=True, exist_ok=True)
+        paths = []
+        for error in ("optimistic_error_mm", "expected_error_mm"):
+            path = Path(args.plots) / f"compare_{error.replace('_error_mm', '')}.png"
+            plot_error_vs_evaluations(result, path, error=error)
+            paths.append(str(path))
+        result["plots"] = paths
+        print("figures: " + ", ".join(paths))
+    if args.json:
+        text = dumps_json(result, args.json)
+        with output_stream(args.json) as fh:
+            fh.write(text)
+    return 0
+
+
 # ---------------------------------------------------------------- the table
 
 #: Subcommands: name -> Command(help, configure, run).
@@ -352,6 +464,8 @@ COMMANDS: dict[str, Command] = {
     "reproduce": Command("reproduce an experiment of the paper (novel-pose §5.1, combined-pose §5.2, "
                          "occlusion §5.3)",
                          configure_reproduce, run_reproduce),
+    "compare": Command("every combination of samplers, budgets, backed-off depths and refinements on the same "
+                       "frames: a table, JSON and error-against-evaluations plots", configure_compare, run_compare),
 }
 
 
