@@ -77,7 +77,7 @@ def test_the_log_prior_is_the_sum_of_its_factors(model):
 def test_the_likelihood_is_the_models(model, walk35):
     truth = model.markers(jnp.asarray(walk35.poses[10]))
     obs = observe(truth)
-    full, a = model.training_position(5)
+    full, _ = model.training_position(5)
     b = model.backed_off(2)
     kept = {n: full[n] for n in b.kept_nodes}
     assert float(b.log_likelihood(kept, obs)) == pytest.approx(float(model.log_likelihood(full, obs)), rel=1e-6)
