@@ -48,6 +48,7 @@ from .cli_util import (
 )
 from .compilation_cache import prefer_fast_compilation
 from .files import check_output_dir, dumps_json
+from .project import configure_project, run_project
 
 if TYPE_CHECKING:
     import numpy as np
@@ -464,6 +465,8 @@ COMMANDS: dict[str, Command] = {
     "reproduce": Command("reproduce an experiment of the paper (novel-pose §5.1, combined-pose §5.2, "
                          "occlusion §5.3)",
                          configure_reproduce, run_reproduce),
+    "project": Command("2D keypoints of mocap frames through a pinhole camera, as a COCO-17 or Human3.6M-17 file",
+                       configure_project, run_project),
     "compare": Command("every combination of samplers, budgets, backed-off depths and refinements on the same "
                        "frames: a table, JSON and error-against-evaluations plots", configure_compare, run_compare),
 }
