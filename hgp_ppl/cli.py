@@ -236,8 +236,20 @@ def _same_path(a, b) -> bool:
 
 def configure_estimate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, metavar="MODEL", help="a model file from 'hgp-ppl train'")
-    p.add_argument("--test", required=True, type=trial_spec_arg, metavar="TRIAL:START:STOP:STEP",
-                   help="the frames to estimate, each independently")
+    p.add_argument("--test", type=trial_spec_arg, metavar="TRIAL:START:STOP:STEP",
+                   help="the mocap frames to estimate, each independently (or --keypoints)")
+    p.add_argument("--keypoints", metavar="FILE",
+                   help="estimate from a 2D keypoint file instead of --test (COCO results JSON, or Human3.6M-17 "
+                   ".npy/.npz; see --keypoint-format and --camera); the root position and heading are unknown")
+    p.add_argument("--keypoint-format", choices=("coco17", "h36m17"), default="coco17",
+                   help="the --keypoints file's format (default coco17)")
+    p.add_argument("--camera", metavar="CAM.json",
+                   help="with --keypoints: the pinhole camera JSON (fx, fy, cx, cy in px; R, t world to camera, mm)")
+    p.add_argument("--truth", type=trial_spec_arg, metavar="TRIAL:START:STOP:STEP",
+                   help="with --keypoints: the mocap frames the keypoints show, for MPJPE and PA-MPJPE (mm)")
+    p.add_argument("--bvh", metavar="FILE", help="with --keypoints: write the estimated motion as BVH (mm) here")
+    p.add_argument("--fps", type=float, default=30.0,
+                   help="with --bvh: frames per second of the keypoint frames (default 30)")
     p.add_argument("--skeleton", metavar="ASF|SUBJECT",
                    help="render the test trial on this skeleton instead: an .asf path or a CMU subject id "
                    "(default: the model's own, saved in the model file)")
@@ -286,6 +298,13 @@ def run_estimate(args: argparse.Namespace) -> int:
     if budget_given and getattr(base.get(args.sampler), "budget_options", None) is None:
         raise UsageError(f"sampler {args.sampler!r} does not say how to spend --particles/--layers (its factory "
                          "has no budget_options); run it without them", prog=prog)
+    if args.keypoints is not None:
+        return _estimate_keypoints(args, prog)
+    if args.test is None:
+        raise UsageError("give --test TRIAL:START:STOP:STEP (mocap frames) or --keypoints FILE", prog=prog)
+    for option in ("camera", "truth", "bvh"):
+        if getattr(args, option) is not None:
+            raise UsageError(f"--{option} goes with --keypoints", prog=prog)
     missing = [m for m in args.missing.split(",") if m]
     parse_missing(missing)  # bad names fail before any work
     check_cli_output(args.json, "--json", args.model, args.skeleton)  # before any work
@@ -312,6 +331,47 @@ def run_estimate(args: argparse.Namespace) -> int:
              f"{out['refine_seconds']:.1f} s" if out.get("refine", "none") != "none" else ""))
     if args.json:
         text = dumps_json(out, args.json)  # strict JSON: a NaN is an error, not an invalid file
+        with output_stream(args.json) as fh:
+            fh.write(text)
+    return 0
+
+
+def _estimate_keypoints(args: argparse.Namespace, prog: str) -> int:
+    """``estimate --keypoints``: 2D keypoints through a camera (hgp_ppl.from_keypoints)."""
+    from .camera import load_camera
+    from .from_keypoints import estimate_keypoints
+    from .keypoints import read_keypoints
+    from .model import HGPLVM
+
+    if args.camera is None:
+        raise UsageError("--keypoints needs --camera CAM.json (a camera-free weak-perspective model is not "
+                         "available yet)", prog=prog)
+    if args.test is not None or args.missing or args.observation != "3d" or args.backed_off:
+        raise UsageError("--keypoints takes its frames and observed joints from the file: "
+                         "drop --test, --missing, --observation and --backed-off", prog=prog)
+    if not args.fps > 0:
+        raise UsageError(f"--fps must be > 0, got {args.fps}", prog=prog)
+    check_cli_output(args.json, "--json", args.model, args.keypoints, args.camera)
+    check_cli_output(args.bvh, "--bvh", args.model, args.keypoints, args.camera)
+    keypoints = read_keypoints(args.keypoints, args.keypoint_format)
+    camera = load_camera(args.camera)
+    model = HGPLVM.load(args.model)
+    truth = None
+    if args.truth is not None:
+        truth = load_trial_spec(args.truth, skeleton=model.skeleton, data_dir=args.data_dir)
+    result = estimate_keypoints(model, keypoints, camera, sampler=args.sampler, particles=args.particles,
+                                layers=args.layers, seed=args.seed, refine=args.refine, truth=truth,
+                                progress=not args.quiet)
+    out = result.to_json()
+    line = f"{args.sampler}: {len(out['frames'])} keypoint frames"
+    if out.get("mpjpe_mm") is not None:
+        line += f", MPJPE {out['mpjpe_mm']:.1f} mm, PA-MPJPE {out['pa_mpjpe_mm']:.1f} mm"
+    print(line)
+    if args.bvh:
+        result.write_bvh(args.bvh, args.fps)
+        print(f"BVH written to {args.bvh} (millimetres, {args.fps:g} fps)")
+    if args.json:
+        text = dumps_json(out, args.json)
         with output_stream(args.json) as fh:
             fh.write(text)
     return 0

@@ -194,3 +194,197 @@ class Orthographic2D:
 jax.tree_util.register_dataclass(Markers3D, data_fields=["sigma_mm"], meta_fields=["truncate_mm", "dims"])
 jax.tree_util.register_dataclass(Orthographic2D, data_fields=["sigma_mm", "scale"],
                                  meta_fields=["truncate_mm", "dims", "offset_dispersion_mm"])
+
+
+# ---------------------------------------------------------------- a real (pinhole) camera
+
+#: Nominal height (mm) above the ankles of each of the 15 markers for a
+#: standing adult with the arms down (CMU subject 35's proportions: head to
+#: ankle about 1.56 m), used only by :meth:`Perspective.anchor` to guess the
+#: depth of the person from the pixel extent of the observed keypoints.
+NOMINAL_HEIGHT_MM = (930.0, 825.0, 825.0, 430.0, 430.0, 0.0, 0.0, 1275.0, 1565.0,
+                     1320.0, 1320.0, 1040.0, 1040.0, 800.0, 800.0)
+#: The root (the pelvis marker) above the hips' midpoint, nominal (mm).
+PELVIS_ABOVE_HIPS_MM = 105.0
+#: A hypothesis' marker closer to the camera plane than this (or behind it)
+#: has no image: it costs ``BEHIND_PX`` pixels of error (finite, so the
+#: likelihood and its gradient stay finite).
+MIN_DEPTH_MM = 100.0
+BEHIND_PX = 1.0e4
+#: Keypoint formats whose pelvis and neck are midpoints: (marker, (a, b)) pairs
+#: of marker indices (:data:`hgp_ppl.kinematics.MARKER_NAMES`), as
+#: :data:`hgp_ppl.keypoints.MARKER_SOURCES` makes them.
+MIDPOINTS = {"coco17": ((0, (1, 2)), (7, (9, 10))), "h36m17": ()}
+
+
+def _rot_y(h):
+    """(..., 3, 3) rotation by ``h`` about +y: +z turns towards (sin h, 0, cos h)."""
+    c, s = jnp.cos(h), jnp.sin(h)
+    z, o = jnp.zeros_like(h), jnp.ones_like(h)
+    return jnp.stack([jnp.stack([c, z, s], -1), jnp.stack([z, o, z], -1), jnp.stack([-s, z, c], -1)], -2)
+
+
+@dataclass(frozen=True)
+class Perspective:
+    """2D keypoints (pixels) seen through a known pinhole camera
+    (:class:`hgp_ppl.camera.Camera`: ``X_c = R X_w + t``, ``u = fx X_c/Z_c +
+    cx``, ``v = fy Y_c/Z_c + cy``), the person's root position and heading
+    unknown (docs/from-keypoints.md).
+
+    A hypothesis' zero-root markers ``m`` (the pelvis at the root) are placed
+    in the world as ``X = a + (root_x, root_y, root_z) + R_y(heading)·(m −
+    m_pelvis)`` with ``a`` the anchor read off the observation
+    (:meth:`anchor`), and projected; the log-likelihood is ``−½ Σ_observed
+    min(‖u − z‖², τ²) / σ²`` (τ = ``truncate_px``, None: no truncation).  A
+    marker less than :data:`MIN_DEPTH_MM` in front of the camera costs
+    :data:`BEHIND_PX` pixels of error.
+
+    Free parameters (prior N(0, sd²) each): ``root_x``, ``root_z`` (mm, sd
+    ``root_sd_mm``), ``root_y`` (mm, sd ``height_sd_mm``) and ``heading``
+    (radians about world +y, sd ``heading_sd``: π by default, so the APF's
+    initial draws cover every heading).  ``midpoints``: markers rendered as
+    the midpoint of two others, as the keypoint format derives them
+    (:data:`MIDPOINTS`; :meth:`for_camera` fills it from the format).
+    Build it with :meth:`for_camera`."""
+
+    R: np.ndarray
+    t: np.ndarray
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    sigma_px: float = 5.0
+    truncate_px: float | None = None
+    dims: int = 2
+    midpoints: tuple = ()
+    root_sd_mm: float = 100.0
+    height_sd_mm: float = 100.0
+    heading_sd: float = float(np.pi)
+    default_depth_mm: float = 4000.0
+
+    @classmethod
+    def for_camera(cls, camera, format: str | None = None, **kwargs) -> Perspective:
+        """The model for ``camera`` (a :class:`~hgp_ppl.camera.Camera`) and
+        keypoints of ``format`` (``coco17``: the pelvis and neck are the
+        midpoints of the hips and the shoulders)."""
+        mid = MIDPOINTS.get(format, ()) if format is not None else ()
+        return cls(R=np.asarray(camera.R, np.float64), t=np.asarray(camera.t, np.float64), fx=float(camera.fx),
+                   fy=float(camera.fy), cx=float(camera.cx), cy=float(camera.cy), midpoints=tuple(mid), **kwargs)
+
+    @property
+    def free_parameters(self) -> dict:
+        return {"root_x": self.root_sd_mm, "root_y": self.height_sd_mm, "root_z": self.root_sd_mm,
+                "heading": self.heading_sd}
+
+    def log_prior(self, position):
+        total = 0.0
+        for name, sd in self.free_parameters.items():
+            total = total - 0.5 * ((position[name] / sd) ** 2 + LOG_2PI) - np.log(sd)
+        return total
+
+    def sample_prior(self, rng_key) -> dict:
+        keys = jax.random.split(rng_key, 4)
+        return {name: sd * jax.random.normal(k, ()) for k, (name, sd) in zip(keys, self.free_parameters.items())}
+
+    # -------------------------------------------------------- the anchor
+
+    def _ray_point(self, uv, depth):
+        """The world point (mm) at camera depth ``depth`` on the ray through pixel ``uv``."""
+        dtype = jnp.result_type(uv, float)
+        R, t = jnp.asarray(self.R, dtype), jnp.asarray(self.t, dtype)
+        d = jnp.stack([(uv[..., 0] - self.cx) / self.fx, (uv[..., 1] - self.cy) / self.fy,
+                       jnp.ones_like(uv[..., 0])], -1)
+        Xc = depth[..., None] * d
+        return (Xc - t) @ R  # Rᵀ (X_c − t), row vectors
+
+    def anchor_depth(self, observation):
+        """Camera depth (mm) guessed from the observation: ``fy · H / h`` with
+        ``h`` the vertical pixel extent of the observed keypoints and ``H`` the
+        nominal height difference (:data:`NOMINAL_HEIGHT_MM`) between the
+        markers lowest and highest in the image; ``default_depth_mm`` when
+        fewer than two markers, or markers less than 300 mm apart nominally,
+        are observed."""
+        seen = observation.mask > 0
+        v = observation.points[..., 1]
+        nominal = jnp.asarray(NOMINAL_HEIGHT_MM, v.dtype)
+        v_lo = jnp.where(seen, v, jnp.inf)
+        v_hi = jnp.where(seen, v, -jnp.inf)
+        top, bottom = jnp.argmin(v_lo, -1), jnp.argmax(v_hi, -1)
+        extent_px = jnp.where(jnp.any(seen, -1), jnp.max(v_hi, -1) - jnp.min(v_lo, -1), 0.0)
+        extent_mm = jnp.take(nominal, top) - jnp.take(nominal, bottom)
+        ok = (extent_mm >= 300.0) & (extent_px > 1.0)
+        return jnp.where(ok, self.fy * extent_mm / jnp.where(ok, extent_px, 1.0), self.default_depth_mm)
+
+    def anchor(self, observation):
+        """The world point (mm, (3,)) that the root offsets are relative to,
+        read off the observation only: on the ray through the observed pelvis
+        pixel (else the midpoint of the observed hips, else the mean of the
+        observed keypoints), at :meth:`anchor_depth`."""
+        seen = observation.mask > 0
+        pts = jnp.where(seen[..., None], observation.points, 0)
+        mean = jnp.sum(pts, -2) / jnp.maximum(jnp.sum(seen, -1), 1)[..., None]
+        hips = 0.5 * (pts[..., 1, :] + pts[..., 2, :])
+        both = seen[..., 1] & seen[..., 2]
+        uv = jnp.where(seen[..., :1], pts[..., 0, :], jnp.where(both[..., None], hips, mean))
+        point = self._ray_point(uv, self.anchor_depth(observation))
+        # A pelvis read as the hips' midpoint (COCO) lies below the root: lift the anchor by the nominal
+        # root-above-hips height.
+        derived = any(m == 0 for m, _ in self.midpoints)
+        lift = jnp.where(seen[..., 0] if derived else both & ~seen[..., 0], PELVIS_ABOVE_HIPS_MM, 0.0)
+        return point + jnp.stack([jnp.zeros_like(lift), lift, jnp.zeros_like(lift)], -1).astype(point.dtype)
+
+    def root_position(self, position, observation):
+        """The hypothesis' root (pelvis) position in the world, mm (3,)."""
+        a = self.anchor(observation)
+        return a + jnp.stack([position["root_x"], position["root_y"], position["root_z"]], -1).astype(a.dtype)
+
+    offset = root_position  # what estimate._reproject reports as the image offset
+
+    # -------------------------------------------------------- rendering
+
+    def world_markers(self, markers_mm, position, observation):
+        """The zero-root markers turned by the heading and placed at the root position (world, mm)."""
+        m = markers_mm - markers_mm[..., :1, :]
+        rot = _rot_y(jnp.asarray(position["heading"], markers_mm.dtype))
+        return m @ jnp.swapaxes(rot, -1, -2) + self.root_position(position, observation)[..., None, :]
+
+    def _pixels(self, world):
+        dtype = world.dtype
+        R, t = jnp.asarray(self.R, dtype), jnp.asarray(self.t, dtype)
+        if self.midpoints:
+            idx = np.arange(world.shape[-2])
+            a, b = idx.copy(), idx.copy()
+            for m, (i, j) in self.midpoints:
+                a[m], b[m] = i, j
+            world = 0.5 * (world[..., a, :] + world[..., b, :])
+        Xc = world @ R.T + t
+        Z = Xc[..., 2]
+        front = Z > MIN_DEPTH_MM
+        safe = jnp.where(front, Z, 1.0)
+        uv = jnp.stack([self.fx * Xc[..., 0] / safe + self.cx, self.fy * Xc[..., 1] / safe + self.cy], -1)
+        return jnp.where(front[..., None], uv, 0.0), front
+
+    def render(self, markers_mm, position=None, observation=None):
+        """Pixels (M, 2) of the hypothesis (NaN for a marker at or behind the
+        camera); without a position and observation, the markers are taken as
+        world points as they are."""
+        world = markers_mm if position is None or observation is None else \
+            self.world_markers(markers_mm, position, observation)
+        uv, front = self._pixels(world)
+        return jnp.where(front[..., None], uv, jnp.nan)
+
+    def log_likelihood(self, markers_mm, observation: Observation, position=None):
+        world = markers_mm if position is None else self.world_markers(markers_mm, position, observation)
+        uv, front = self._pixels(world)
+        _check_shape(uv, observation)
+        seen = observation.mask > 0
+        points = jnp.where(seen[..., None], observation.points, 0)
+        d2 = jnp.where(front, jnp.sum((uv - points) ** 2, -1), BEHIND_PX**2)
+        d2 = _squared(d2, self.truncate_px)
+        return -0.5 * jnp.sum(jnp.where(seen, d2, 0), -1) / self.sigma_px**2
+
+
+jax.tree_util.register_dataclass(
+    Perspective, data_fields=["R", "t", "fx", "fy", "cx", "cy", "sigma_px"],
+    meta_fields=["truncate_px", "dims", "midpoints", "root_sd_mm", "height_sd_mm", "heading_sd",
+                 "default_depth_mm"])
