@@ -72,8 +72,9 @@ def mcmc_diagnostics(est) -> dict | None:
             if group.shape[0] < 2 or group.shape[1] < 4 or not moving.any():
                 continue
             sizes.add(group.shape[:2])
-            with warnings.catch_warnings():
+            with warnings.catch_warnings():  # constant coordinates (RuntimeWarning), more chains than draws (UserWarning)
                 warnings.simplefilter("ignore", RuntimeWarning)
+                warnings.simplefilter("ignore", UserWarning)
                 ds = az.convert_to_dataset({"x": group[..., moving]})
                 rhat.append(float(np.nanmax(az.rhat(ds)["x"].values)))
                 ess.append(float(np.nanmin(az.ess(ds, method="bulk")["x"].values)))
@@ -119,10 +120,11 @@ def check_grid(model, samplers: Sequence[str], budgets: Sequence[int], seeds: in
 
 def compare(model, trial, *, samplers: Sequence[str], budgets: Sequence[int], seeds: int = 1,
             backed_off: Sequence[int] = (0,), refine: Sequence[str] = ("none",), observation: str = "3d",
-            missing=(), progress: bool = True, on_run: Callable[[dict], None] | None = None,
-            test: str | None = None) -> dict:
+            missing=(), masks=None, noise_mm: float | None = None, progress: bool = True,
+            on_run: Callable[[dict], None] | None = None, test: str | None = None) -> dict:
     """Every combination on ``trial`` (``test``: its spec, for the JSON); the
-    ``hgp-ppl compare --json`` dict.
+    ``hgp-ppl compare --json`` dict.  ``observation``, ``missing``, ``masks``
+    and ``noise_mm`` make the observations as :func:`hgp_ppl.estimate.estimate` does.
 
     ``on_run(run)`` is called as each run finishes (the CLI prints a row)."""
     check_grid(model, samplers, budgets, seeds, backed_off, refine)
@@ -139,8 +141,8 @@ def compare(model, trial, *, samplers: Sequence[str], budgets: Sequence[int], se
                 for method in refine:
                     for seed in range(seeds):
                         start = time.perf_counter()
-                        est = estimate(target, trial, seed=seed, missing=missing, progress=progress,
-                                       prepared=prepared, refine=method)
+                        est = estimate(target, trial, seed=seed, missing=missing, masks=masks, noise_mm=noise_mm,
+                                       progress=progress, prepared=prepared, refine=method)
                         run = {
                             "sampler": sampler, "backed_off": int(depth), "refine": method, "budget": int(budget),
                             "seed": seed,
@@ -229,3 +231,27 @@ def plot_error_vs_evaluations(result: dict, path, *, error: str = "optimistic_er
     ax.legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, path, dpi=110)
+
+
+def markdown_table(result: dict) -> str:
+    """The summary as a Markdown table (for the docs: generated from the JSON)."""
+    head = ("| sampler | backed off | refine | budget | evaluations / frame | optimistic (mm) | weighted (mm) "
+            "| expected (mm) | R-hat max | bulk ESS min |")
+    lines = [head, "|" + "|".join(["---"] * 10) + "|"]
+    for r in summary_rows(result):
+        pm = lambda k, r=r: f"{r[k]:.1f} ± {r[k.replace('_mm', '') + '_sd']:.1f}"
+        rh = f"{r['rhat_max']:.2f}" if "rhat_max" in r else "–"
+        es = f"{r['ess_bulk_min']:.0f}" if "ess_bulk_min" in r else "–"
+        lines.append(f"| {r['sampler']} | {r['backed_off']} | {r['refine']} | {r['budget']} | "
+                     f"{r['evaluations_per_frame']:.0f} | {pm('optimistic_error_mm')} | {pm('weighted_error_mm')} | "
+                     f"{pm('expected_error_mm')} | {rh} | {es} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # python -m hgp_ppl.compare RESULT.json: the Markdown table of a compare run
+    import json
+    import sys
+
+    for path in sys.argv[1:]:
+        with open(path) as fh:
+            print(markdown_table(json.load(fh)))
