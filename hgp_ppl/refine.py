@@ -10,7 +10,7 @@ free parameters (the 2D pelvis offset, prior N(0, sd²)), ``p`` a 50-D pose
 (degrees), ``μ_l(x), σ²_l(x)`` leaf ``l``'s GP predictive over its pose
 channels ``p_l`` and ``z`` the observation:
 
-- ``"latent"``: the ``num_best`` (K) particles of largest weight, each
+- ``"latent"``: the ``num_best`` (K) particles of largest log-likelihood, each
   maximised over its leaf latents and free parameters (the nodes above the
   leaves no longer matter: every leaf is independent, as in the deepest
   :meth:`~hgp_ppl.model.HGPLVM.backed_off` target)::
@@ -47,8 +47,11 @@ log-density)**, normalised, so the expected pose is the weighted mean of
 the K refined poses.
 
 Counting: every evaluation of a log-density (or of it and its gradient) for
-one particle counts one.  ``latent`` and ``pose``: ``K · (steps + 1)`` per
-frame (``steps`` value-and-gradient calls and one value at the last iterate;
+one particle counts one.  ``latent`` and ``pose``: ``N + K · (steps + 1)`` per
+frame (the likelihood of all N particles, to pick the K of largest
+likelihood — not the K of largest weight, which for an MCMC sampler's
+equally weighted draws would be arbitrary —; ``steps`` value-and-gradient
+calls and one value at the last iterate;
 ``pose`` with ``latent_first``, its default: twice that);
 ``pose-apf``: ``N · layers``.  :func:`refine` returns them as
 ``extra_evaluations``; the refined Result's ``logdensity_evaluations`` is the
@@ -132,8 +135,10 @@ class RefineConfig:
             return 0
         if self.method == "pose-apf":
             return num_particles * self.layers
+        k = min(self.num_best, num_particles)
         stages = 2 if self.method == "pose" and self.latent_first else 1
-        return stages * min(self.num_best, num_particles) * (self.steps + 1)
+        ranking = num_particles if k < num_particles else 0  # the likelihood of every particle, to pick the K
+        return ranking + stages * k * (self.steps + 1)
 
 
 def config_of(method: str = "latent", options: dict | None = None) -> RefineConfig:
@@ -265,9 +270,19 @@ def maximise(objective, start, *, steps: int, learning_rate: float):
 # ---------------------------------------------------------------- the methods
 
 
-def _top(result, k):
-    _, idx = jax.lax.top_k(result.weights, k)
-    return idx
+def _top(hg, result, observation, k):
+    """The K particles to refine: those of largest log-likelihood, and the
+    evaluations that cost (N; none when all N are refined).  Not by weight: an
+    MCMC sampler's draws carry equal weights, so their top-K by weight would be
+    whichever came first; for the APF, whose final weights are a power of the
+    likelihood, the two orders agree."""
+    n = result.weights.shape[0]
+    if k >= n:
+        return jnp.arange(n), 0
+    free = {m: result.particles[m] for m in hg.free_parameters}
+    ll = jax.vmap(lambda pose, f: log_likelihood(hg, pose, f, observation))(result.poses, free)
+    _, idx = jax.lax.top_k(jnp.where(jnp.isfinite(ll), ll, -jnp.inf), k)
+    return idx, n
 
 
 def _leaves(hg, particles):
@@ -287,7 +302,7 @@ def _finish(result, particles, poses, logdens, comps, extra, info):
 def _refine_latent(model, hg, result, observation, config):
     n = result.weights.shape[0]
     k = min(config.num_best, n)
-    idx = _top(result, k)
+    idx, ranked = _top(hg, result, observation, k)
     chosen = jax.tree.map(lambda v: v[idx], result.particles)
     sds = hg.free_parameters
     h = _bandwidth(model, config.bandwidth)
@@ -301,7 +316,7 @@ def _refine_latent(model, hg, result, observation, config):
         return out, hg.decode(out), v, v0
 
     particles, poses, v, v0 = jax.vmap(one)(chosen)
-    extra = jnp.asarray(k * (config.steps + 1), jnp.int32)
+    extra = jnp.asarray(ranked + k * (config.steps + 1), jnp.int32)
     info = RefineInfo(v0, v, jnp.zeros(0), jnp.zeros(0), jnp.zeros(1, bool))
     return _finish(result, particles, poses, v, result.components[idx], extra, info), extra
 
@@ -309,7 +324,7 @@ def _refine_latent(model, hg, result, observation, config):
 def _refine_pose(model, hg, result, observation, config):
     n = result.weights.shape[0]
     k = min(config.num_best, n)
-    idx = _top(result, k)
+    idx, ranked = _top(hg, result, observation, k)
     chosen = jax.tree.map(lambda v: v[idx], result.particles)
     sds = hg.free_parameters
     h = _bandwidth(model, config.bandwidth)
@@ -336,7 +351,7 @@ def _refine_pose(model, hg, result, observation, config):
         return {**position, **leaves, **free}, pose, v, v0
 
     particles, poses, v, v0 = jax.vmap(one)(chosen)
-    extra = jnp.asarray(k * (config.steps + 1), jnp.int32)
+    extra = jnp.asarray(ranked + k * (config.steps + 1), jnp.int32)
     info = RefineInfo(v0, v, jnp.zeros(0), jnp.zeros(0), jnp.zeros(1, bool))
     return _finish(result, particles, poses, v, result.components[idx], extra, info), extra
 

@@ -100,7 +100,7 @@ def _count(value):
 
 @pytest.mark.parametrize("method", ["latent", "pose-apf"])
 def test_evaluations_are_counted_as_documented(model, frames, search, method):
-    """K · (steps + 1) for latent (pose counts alike), N · layers for pose-apf:
+    """N + K · (steps + 1) for latent (pose counts alike), N · layers for pose-apf:
     the returned counts, and an independent count of likelihood calls."""
     counting = model.with_observation_model(CountingMarkers3D())
     cfg = R.RefineConfig(method, num_best=3, steps=4, layers=2)
@@ -108,7 +108,7 @@ def test_evaluations_are_counted_as_documented(model, frames, search, method):
     r, extra = R.refine_frames(counting, search, frames[1], jax.random.PRNGKey(2), cfg)
     jax.block_until_ready(r)
     jax.effects_barrier()
-    want = 3 * (4 + 1) if method == "latent" else N * 2
+    want = N + 3 * (4 + 1) if method == "latent" else N * 2
     assert cfg.evaluations(N) == want
     np.testing.assert_array_equal(np.asarray(extra), [want, want])
     assert CALLS[0] == 2 * want  # two frames
@@ -187,7 +187,7 @@ def test_estimate_counts_search_plus_refinement(model, data_dir):
     plain = estimate(model, trial, particles=N, layers=LAYERS, seed=4, progress=False)
     ref = estimate(model, trial, particles=N, layers=LAYERS, seed=4, progress=False, refine="latent",
                    refine_options=opts)
-    per_frame = c.num_best * (c.steps + 1)
+    per_frame = N + c.num_best * (c.steps + 1)  # the likelihood of all N to pick the K, then K optimisations
     assert plain.refine == "none" and plain.refine_evaluations == 0
     assert plain.logdensity_evaluations == 4 * N * LAYERS
     assert ref.refine == "latent" and ref.refine_evaluations == 4 * per_frame
@@ -205,3 +205,19 @@ def test_estimate_counts_search_plus_refinement(model, data_dir):
     again, _ = R.refine_frames(model, search, obs, jax.random.PRNGKey(0), R.config_of("latent", opts))
     np.testing.assert_allclose(np.asarray(again.poses), ref.poses[first], rtol=1e-3, atol=1e-2)
     assert np.mean(ref.optimistic_error_mm) < np.mean(plain.optimistic_error_mm)
+
+
+def test_equally_weighted_draws_are_ranked_by_likelihood(model, frames, search):
+    """An MCMC sampler's draws carry equal weights: the K refined are still the
+    K of largest likelihood (not the first K), here K = 1 with the best last."""
+    one = jax.tree.map(lambda v: v[0], search)
+    obs = jax.tree.map(lambda v: v[0], frames[1])
+    ll = np.asarray(jax.vmap(lambda p: R.log_likelihood(model, p, {}, obs))(one.poses))
+    order = np.argsort(ll)  # the best particle moves to the end, weights made equal
+    draws = one._replace(particles=jax.tree.map(lambda v: v[order], one.particles), poses=one.poses[order],
+                         weights=jnp.full(N, 1.0 / N), components=one.components[order])
+    cfg = R.RefineConfig("latent", num_best=1, steps=1)
+    r, _ = jax.jit(R.refine, static_argnums=4)(model, draws, obs, jax.random.PRNGKey(0), cfg)
+    best = {k: v[-1] for k, v in draws.particles.items()}
+    leaves = {leaf: best[leaf] for leaf, _ in model.leaf_channels}
+    assert float(r.info.start[0]) == pytest.approx(float(R.latent_logdensity(model, leaves, {}, obs)), rel=1e-5)
