@@ -81,7 +81,8 @@ def mcmc_diagnostics(est) -> dict | None:
     if not rhat:
         return None
     (c, s), = sizes if len(sizes) == 1 else [max(sizes)]
-    return {"rhat_max": float(np.max(rhat)), "ess_bulk_min": float(np.min(ess)),
+    finite = lambda v: float(v) if np.isfinite(v) else None  # strict JSON: an infinite R-hat (a chain that never moved) is null
+    return {"rhat_max": finite(np.max(rhat)), "ess_bulk_min": finite(np.min(ess)),
             "chains_per_activity": int(c), "draws": int(s)}
 
 
@@ -181,9 +182,10 @@ def summary_rows(result: dict) -> list[dict]:
             row[k] = float(v.mean())
             row[k.replace("_mm", "") + "_sd"] = float(v.std(ddof=1)) if len(v) > 1 else 0.0
         diags = [r["diagnostics"] for r in rs if "diagnostics" in r]
-        if diags:
-            row["rhat_max"] = max(d["rhat_max"] for d in diags)
-            row["ess_bulk_min"] = min(d["ess_bulk_min"] for d in diags)
+        if diags:  # None: not finite (a chain that never moved)
+            rh = [d["rhat_max"] for d in diags]
+            row["rhat_max"] = float("inf") if None in rh else max(rh)
+            row["ess_bulk_min"] = min(d["ess_bulk_min"] or 0.0 for d in diags)
         rows.append(row)
     return rows
 
