@@ -9,7 +9,7 @@ writing the JSON that docs/compare.md's tables are generated from
 
     python benchmarks/compare_paper.py --experiment combined-pose --json results/compare_combined_pose.json
         [--samplers apf,emcee,smc,nuts,mala] [--budgets 1000,4000] [--seeds 2] [--backed-off 0,2]
-        [--refine none,pose] [--data-dir DIR] [--plots DIR]
+        [--refine none,pose] [--data-dir DIR] [--plots DIR] [--update EARLIER.json]
 """
 
 from __future__ import annotations
@@ -61,6 +61,11 @@ def main(args):
                                             f"{r['optimistic_error_mm']:.1f} / {r['expected_error_mm']:.1f} mm",
                                             flush=True))
     result["experiment"] = args.experiment
+    if args.update:  # replace the runs of this grid in an earlier JSON, keep its others
+        old = json.loads(Path(args.update).read_text())
+        key = lambda r: (r["sampler"], r["backed_off"], r["refine"], r["budget"], r["seed"])
+        new = {key(r) for r in result["runs"]}
+        result["runs"] = [r for r in old["runs"] if key(r) not in new] + result["runs"]
     print(format_table(result))
     if args.plots:
         Path(args.plots).mkdir(parents=True, exist_ok=True)
@@ -83,4 +88,6 @@ if __name__ == "__main__":
     p.add_argument("--data-dir", default=None)
     p.add_argument("--json", default=None)
     p.add_argument("--plots", default=None)
+    p.add_argument("--update", default=None, metavar="JSON",
+                   help="an earlier result of the same experiment: its runs outside this grid are kept")
     main(p.parse_args())

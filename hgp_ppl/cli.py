@@ -276,7 +276,9 @@ def configure_estimate(p: argparse.ArgumentParser) -> None:
 
 
 def _backed_off(model, depth: int, prog: str):
-    """``model.backed_off(depth)``, a bad depth a UsageError."""
+    """``model.backed_off(depth)``, a bad depth a UsageError (0: the model as it is)."""
+    if depth == 0:
+        return model
     try:
         return model.backed_off(depth)
     except ValueError as err:
