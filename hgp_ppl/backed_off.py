@@ -50,7 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .pytree_model import ComponentTarget
+from .pytree_model import TreeComponentTarget
 
 LOG_2PI = float(np.log(2 * np.pi))
 
@@ -251,17 +251,5 @@ class BackedOff:
 
 
 @jax.tree_util.register_pytree_node_class
-class BackedOffActivity(ComponentTarget):
+class BackedOffActivity(TreeComponentTarget):
     """A backed-off target given one activity: a plain target."""
-
-    def sample_prior(self, rng_key) -> dict:
-        return self.model.sample(rng_key, self.activity)
-
-    def log_prior(self, position: dict):
-        return self.model.log_prior_given(position, self.activity)
-
-    def log_likelihood(self, position: dict, observation):
-        return self.model.log_likelihood(position, observation)
-
-    def decode(self, position: dict):
-        return self.model.decode(position)

@@ -43,7 +43,7 @@ from .kernels import RBFBiasParams
 from .kinematics import MARKER_NAMES, build_markers
 from .observation import Markers3D, Observation
 from .pose import markers_moved_by, pose_layout
-from .pytree_model import ComponentTarget, PyTreeModel
+from .pytree_model import PyTreeModel, TreeComponentTarget
 from .state import TrainedHGPLVM
 
 LOG_2PI = float(np.log(2 * np.pi))
@@ -417,17 +417,5 @@ class HGPLVM(PyTreeModel):
 
 
 @jax.tree_util.register_pytree_node_class
-class ActivityTarget(ComponentTarget):
+class ActivityTarget(TreeComponentTarget):
     """The H-GPLVM given one activity: a plain target (see :mod:`samplers.base`)."""
-
-    def sample_prior(self, rng_key) -> dict:
-        return self.model.sample(rng_key, self.activity)
-
-    def log_prior(self, position: dict):
-        return self.model.log_prior_given(position, self.activity)
-
-    def log_likelihood(self, position: dict, observation):
-        return self.model.log_likelihood(position, observation)
-
-    def decode(self, position: dict):
-        return self.model.decode(position)

@@ -97,6 +97,25 @@ class ComponentTarget:
         return self.log_prior(position) + self.log_likelihood(position, observation)
 
 
+class TreeComponentTarget(ComponentTarget):
+    """A component of a model whose prior depends on the activity through
+    ``model.sample(key, activity)`` and ``model.log_prior_given(position,
+    activity)``, and whose likelihood and decoding do not (the H-GPLVM and its
+    backed-off targets).  Subclasses only register themselves as PyTrees."""
+
+    def sample_prior(self, rng_key) -> dict:
+        return self.model.sample(rng_key, self.activity)
+
+    def log_prior(self, position: dict):
+        return self.model.log_prior_given(position, self.activity)
+
+    def log_likelihood(self, position: dict, observation):
+        return self.model.log_likelihood(position, observation)
+
+    def decode(self, position: dict):
+        return self.model.decode(position)
+
+
 @jax.jit
 def _markers_batch(model, poses):
     flat = poses.reshape((-1, poses.shape[-1]))
