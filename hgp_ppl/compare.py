@@ -174,7 +174,10 @@ def summary_rows(result: dict) -> list[dict]:
     for r in result["runs"]:
         groups.setdefault((r["sampler"], r["backed_off"], r["refine"], r["budget"]), []).append(r)
     rows = []
-    for (sampler, depth, method, budget), rs in groups.items():
+    samplers = list(dict.fromkeys(r["sampler"] for r in result["runs"]))  # as first run
+    refines = list(dict.fromkeys(r["refine"] for r in result["runs"]))
+    order = lambda k: (k[1], samplers.index(k[0]), k[3], refines.index(k[2]))  # depth, sampler, budget, refine
+    for (sampler, depth, method, budget), rs in sorted(groups.items(), key=lambda kv: order(kv[0])):
         row = {"sampler": sampler, "backed_off": depth, "refine": method, "budget": budget, "seeds": len(rs),
                "evaluations_per_frame": float(np.mean([r["logdensity_evaluations"] for r in rs])) / frames}
         for k in ("optimistic_error_mm", "weighted_error_mm", "expected_error_mm", "seconds"):
