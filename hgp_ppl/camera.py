@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .errors import ParseError
-from .files import atomic_write, dumps_json
+from .files import atomic_write, dumps_json, read_json
 
 #: Largest ``|RᵀR − I|`` entry accepted for a rotation (entries written with six
 #: decimals pass), and largest ``|det R − 1|``.
@@ -213,23 +213,7 @@ def load_camera(path: str | os.PathLike) -> Camera:
     is not 3×3 or not a rotation: one-line :class:`ParseError` naming the file
     and the key."""
     path = os.fspath(path)
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read()
-    except OSError as err:
-        raise ParseError(path, None, f"cannot read file ({err.strerror or err})") from None
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        raise ParseError(path, None, "not UTF-8 text (expected a camera JSON object)") from None
-    if not text.strip():
-        raise ParseError(path, None, f"empty file (expected a camera JSON object with {', '.join(CAMERA_KEYS)})")
-    try:
-        obj = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise ParseError(path, err.lineno, f"bad JSON at column {err.colno}: {err.msg}") from None
-    except RecursionError:
-        raise ParseError(path, None, "bad JSON: nested too deeply") from None
+    obj = read_json(path, f"a camera JSON object with {', '.join(CAMERA_KEYS)}")
     if not isinstance(obj, dict):
         raise ParseError(path, None, f"expected a camera JSON object with {', '.join(CAMERA_KEYS)}")
     for key in CAMERA_KEYS:

@@ -193,18 +193,25 @@ def summary_rows(result: dict) -> list[dict]:
     return rows
 
 
+def _cells(r: dict, missing: str) -> dict:
+    """A summary row's errors as "mean ± sd", and R-hat and ESS (``missing`` where absent)."""
+    out = {k: f"{r[k]:.1f} ± {r[k.replace('_mm', '') + '_sd']:.1f}"
+           for k in ("optimistic_error_mm", "weighted_error_mm", "expected_error_mm")}
+    out["rhat"] = f"{r['rhat_max']:.2f}" if "rhat_max" in r else missing
+    out["ess"] = f"{r['ess_bulk_min']:.0f}" if "ess_bulk_min" in r else missing
+    return out
+
+
 def format_table(result: dict) -> str:
     """The summary as a plain-text table (errors in mm, mean ± sd over seeds)."""
     head = (f"{'sampler':<8}{'backed-off':>11}{'refine':>10}{'budget':>8}{'evals/frame':>12}"
             f"{'optimistic':>16}{'weighted':>16}{'expected':>16}{'R-hat':>7}{'ESS':>7}{'search s':>9}")
     lines = [head + "   (errors in mm: mean ± sd over seeds)"]
     for r in summary_rows(result):
-        pm = lambda k, r=r: f"{r[k]:.1f} ± {r[k.replace('_mm', '') + '_sd']:.1f}"
-        rh = f"{r['rhat_max']:.2f}" if "rhat_max" in r else "-"
-        es = f"{r['ess_bulk_min']:.0f}" if "ess_bulk_min" in r else "-"
+        c = _cells(r, "-")
         lines.append(f"{r['sampler']:<8}{r['backed_off']:>11}{r['refine']:>10}{r['budget']:>8}"
-                     f"{r['evaluations_per_frame']:>12.0f}{pm('optimistic_error_mm'):>16}{pm('weighted_error_mm'):>16}"
-                     f"{pm('expected_error_mm'):>16}{rh:>7}{es:>7}{r['seconds']:>9.2f}")
+                     f"{r['evaluations_per_frame']:>12.0f}{c['optimistic_error_mm']:>16}{c['weighted_error_mm']:>16}"
+                     f"{c['expected_error_mm']:>16}{c['rhat']:>7}{c['ess']:>7}{r['seconds']:>9.2f}")
     return "\n".join(lines)
 
 
@@ -244,12 +251,10 @@ def markdown_table(result: dict) -> str:
             "| expected (mm) | R-hat max | bulk ESS min |")
     lines = [head, "|" + "|".join(["---"] * 10) + "|"]
     for r in summary_rows(result):
-        pm = lambda k, r=r: f"{r[k]:.1f} ± {r[k.replace('_mm', '') + '_sd']:.1f}"
-        rh = f"{r['rhat_max']:.2f}" if "rhat_max" in r else "–"
-        es = f"{r['ess_bulk_min']:.0f}" if "ess_bulk_min" in r else "–"
+        c = _cells(r, "–")
         lines.append(f"| {r['sampler']} | {r['backed_off']} | {r['refine']} | {r['budget']} | "
-                     f"{r['evaluations_per_frame']:.0f} | {pm('optimistic_error_mm')} | {pm('weighted_error_mm')} | "
-                     f"{pm('expected_error_mm')} | {rh} | {es} |")
+                     f"{r['evaluations_per_frame']:.0f} | {c['optimistic_error_mm']} | {c['weighted_error_mm']} | "
+                     f"{c['expected_error_mm']} | {c['rhat']} | {c['ess']} |")
     return "\n".join(lines)
 
 

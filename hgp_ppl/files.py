@@ -182,3 +182,31 @@ def write_json(path: str | os.PathLike, obj, *, indent: int | None = 1, make_par
     text = dumps_json(obj, path, indent=indent)
     with atomic_write(path, "w", make_parents=make_parents) as fh:
         fh.write(text)
+
+
+def read_json(path: str | os.PathLike, expected: str):
+    """The JSON value in ``path``; an unreadable, non-UTF-8, empty or malformed
+    file is one :class:`~hgp_ppl.errors.ParseError` naming the file (and the
+    line of a JSON error) and ``expected`` (e.g. "a camera JSON object")."""
+    import json
+
+    from .errors import ParseError
+
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError as err:
+        raise ParseError(path, None, f"cannot read file ({err.strerror or err})") from None
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise ParseError(path, None, f"not UTF-8 text (byte {err.start}); expected {expected}") from None
+    if not text.strip():
+        raise ParseError(path, None, f"empty file (expected {expected})")
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ParseError(path, err.lineno, f"bad JSON at column {err.colno}: {err.msg}") from None
+    except RecursionError:
+        raise ParseError(path, None, "bad JSON: nested too deeply") from None

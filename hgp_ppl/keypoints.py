@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ParseError
-from .files import atomic_write, dumps_json
+from .files import atomic_write, dumps_json, read_json
 
 #: COCO's 17 person keypoints, in COCO order.
 COCO17: tuple[str, ...] = (
@@ -199,24 +199,7 @@ def _is_integer(x) -> bool:
 
 
 def _read_json(path: str):
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read()
-    except OSError as err:
-        raise ParseError(path, None, f"cannot read file ({err.strerror or err})") from None
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as err:
-        raise ParseError(path, None, f"not UTF-8 text (byte {err.start}); expected a JSON list of COCO "
-                         "keypoint results") from None
-    if not text.strip():
-        raise ParseError(path, None, "empty file (expected a JSON list of COCO keypoint results)")
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as err:
-        raise ParseError(path, err.lineno, f"bad JSON at column {err.colno}: {err.msg}") from None
-    except RecursionError:
-        raise ParseError(path, None, "bad JSON: nested too deeply") from None
+    return read_json(path, "a JSON list of COCO keypoint results")
 
 
 def read_coco(path: str | os.PathLike, *, min_confidence: float = 0.0) -> Keypoints:

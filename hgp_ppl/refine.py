@@ -299,11 +299,15 @@ def _finish(result, particles, poses, logdens, comps, extra, info):
     return base.Result(particles, w, poses, base.expected_pose(poses, w), info, evals, comps)
 
 
-def _refine_latent(model, hg, result, observation, config):
-    n = result.weights.shape[0]
-    k = min(config.num_best, n)
+def _chosen(hg, result, observation, config):
+    """K, the indices of the K particles to refine, the evaluations ranking them cost, and their positions."""
+    k = min(config.num_best, result.weights.shape[0])
     idx, ranked = _top(hg, result, observation, k)
-    chosen = jax.tree.map(lambda v: v[idx], result.particles)
+    return k, idx, ranked, jax.tree.map(lambda v: v[idx], result.particles)
+
+
+def _refine_latent(model, hg, result, observation, config):
+    k, idx, ranked, chosen = _chosen(hg, result, observation, config)
     sds = hg.free_parameters
     h = _bandwidth(model, config.bandwidth)
 
@@ -322,10 +326,7 @@ def _refine_latent(model, hg, result, observation, config):
 
 
 def _refine_pose(model, hg, result, observation, config):
-    n = result.weights.shape[0]
-    k = min(config.num_best, n)
-    idx, ranked = _top(hg, result, observation, k)
-    chosen = jax.tree.map(lambda v: v[idx], result.particles)
+    k, idx, ranked, chosen = _chosen(hg, result, observation, config)
     sds = hg.free_parameters
     h = _bandwidth(model, config.bandwidth)
     joint = config.joint_latents
