@@ -244,7 +244,16 @@ def configure_estimate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--keypoint-format", choices=("coco17", "h36m17"), default="coco17",
                    help="the --keypoints file's format (default coco17)")
     p.add_argument("--camera", metavar="CAM.json",
-                   help="with --keypoints: the pinhole camera JSON (fx, fy, cx, cy in px; R, t world to camera, mm)")
+                   help="with --keypoints: the pinhole camera JSON (fx, fy, cx, cy in px; R, t world to camera, mm); "
+                   "without it a weak-perspective camera whose scale is estimated (the output is then in the "
+                   "image's frame: x right, y up, mm, the pelvis at depth 0)")
+    p.add_argument("--track-passes", type=int, default=1, metavar="K",
+                   help="with --keypoints: tracked passes after the first, each centring every frame's root and "
+                   "heading priors on the running median of the last pass over ±5 frames (default 1; "
+                   "0: every frame on its own); each pass spends the budget again")
+    p.add_argument("--animation", metavar="OUT.gif",
+                   help="with --keypoints: write an animated GIF of the keypoints with the projected estimate "
+                   "over them, and a side view")
     p.add_argument("--truth", type=trial_spec_arg, metavar="TRIAL:START:STOP:STEP",
                    help="with --keypoints: the mocap frames the keypoints show, for MPJPE and PA-MPJPE (mm)")
     p.add_argument("--bvh", metavar="FILE", help="with --keypoints: write the estimated motion as BVH (mm) here")
@@ -304,7 +313,7 @@ def run_estimate(args: argparse.Namespace) -> int:
         return _estimate_keypoints(args, prog)
     if args.test is None:
         raise UsageError("give --test TRIAL:START:STOP:STEP (mocap frames) or --keypoints FILE", prog=prog)
-    for option in ("camera", "truth", "bvh"):
+    for option in ("camera", "truth", "bvh", "animation"):
         if getattr(args, option) is not None:
             raise UsageError(f"--{option} goes with --keypoints", prog=prog)
     missing = [m for m in args.missing.split(",") if m]
@@ -345,30 +354,35 @@ def _estimate_keypoints(args: argparse.Namespace, prog: str) -> int:
     from .keypoints import read_keypoints
     from .model import HGPLVM
 
-    if args.camera is None:
-        raise UsageError("--keypoints needs --camera CAM.json (a camera-free weak-perspective model is not "
-                         "available yet)", prog=prog)
     if args.test is not None or args.missing or args.observation != "3d" or args.backed_off:
         raise UsageError("--keypoints takes its frames and observed joints from the file: "
                          "drop --test, --missing, --observation and --backed-off", prog=prog)
     if not args.fps > 0:
         raise UsageError(f"--fps must be > 0, got {args.fps}", prog=prog)
-    check_cli_output(args.json, "--json", args.model, args.keypoints, args.camera)
-    check_cli_output(args.bvh, "--bvh", args.model, args.keypoints, args.camera)
+    if args.track_passes < 0:
+        raise UsageError(f"--track-passes must be >= 0, got {args.track_passes}", prog=prog)
+    for value, option in ((args.json, "--json"), (args.bvh, "--bvh"), (args.animation, "--animation")):
+        check_cli_output(value, option, args.model, args.keypoints, args.camera)
     keypoints = read_keypoints(args.keypoints, args.keypoint_format)
-    camera = load_camera(args.camera)
+    camera = None if args.camera is None else load_camera(args.camera)
     model = HGPLVM.load(args.model)
     truth = None
     if args.truth is not None:
         truth = load_trial_spec(args.truth, skeleton=model.skeleton, data_dir=args.data_dir)
     result = estimate_keypoints(model, keypoints, camera, sampler=args.sampler, particles=args.particles,
                                 layers=args.layers, seed=args.seed, refine=args.refine, truth=truth,
-                                progress=not args.quiet)
+                                track={"passes": args.track_passes}, progress=not args.quiet)
     out = result.to_json()
-    line = f"{args.sampler}: {len(out['frames'])} keypoint frames"
+    line = f"{args.sampler}: {len(out['frames'])} keypoint frames ({out['camera']} camera, " \
+           f"{out['tracked_passes']} tracked pass(es))"
     if out.get("mpjpe_mm") is not None:
-        line += f", MPJPE {out['mpjpe_mm']:.1f} mm, PA-MPJPE {out['pa_mpjpe_mm']:.1f} mm"
+        line += f", MPJPE {out['mpjpe_mm']:.1f} mm"
+    if out.get("pa_mpjpe_mm") is not None:
+        line += f", PA-MPJPE {out['pa_mpjpe_mm']:.1f} mm"
     print(line)
+    if args.animation:
+        result.animate(args.animation, fps=args.fps, progress=not args.quiet)  # framed on the keypoints' extent
+        print(f"animation written to {args.animation}")
     if args.bvh:
         result.write_bvh(args.bvh, args.fps)
         print(f"BVH written to {args.bvh} (millimetres, {args.fps:g} fps)")

@@ -57,6 +57,28 @@ class Observation(NamedTuple):
     mask: jnp.ndarray  # (M,) 1.0 observed, 0.0 missing
 
 
+class Anchored(NamedTuple):
+    """An observation with a track's state for one frame: the camera models
+    (:class:`Perspective`, :class:`~hgp_ppl.weak_perspective.WeakPerspective`)
+    centre their root and heading priors on it instead of on the anchor they
+    read off the keypoints (docs/from-keypoints.md, "Tracking").  Build it
+    with :func:`anchored`."""
+
+    points: jnp.ndarray  # (M, 2)
+    mask: jnp.ndarray  # (M,)
+    root: jnp.ndarray  # (3,) world mm: the root's prior centre
+    heading: jnp.ndarray  # () radians about +y: the heading's prior centre
+    scale: jnp.ndarray  # () px/mm, weak perspective only (ignored by Perspective)
+
+
+def anchored(observation: Observation, root, heading, scale=1.0) -> Anchored:
+    """``observation`` with the prior centres ``root`` (3,) mm, ``heading``
+    () rad and ``scale`` () px/mm (batched alike under ``jax.vmap``)."""
+    dtype = observation.points.dtype
+    return Anchored(observation.points, observation.mask, jnp.asarray(root, dtype), jnp.asarray(heading, dtype),
+                    jnp.asarray(scale, dtype))
+
+
 def _concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
@@ -224,6 +246,75 @@ def _rot_y(h):
     return jnp.stack([jnp.stack([c, z, s], -1), jnp.stack([z, o, z], -1), jnp.stack([-s, z, c], -1)], -2)
 
 
+def track_heading(position, observation):
+    """The free ``heading`` plus, for an :class:`Anchored` observation, its track's heading."""
+    h = position["heading"]
+    return h + observation.heading if isinstance(observation, Anchored) else h
+
+
+def place_markers(markers_mm, root, heading):
+    """Zero-root markers (..., M, 3) turned by ``heading`` (...,) about +y and
+    put with their pelvis (marker 0) at ``root`` (..., 3): world mm."""
+    m = markers_mm - markers_mm[..., :1, :]
+    rot = _rot_y(jnp.asarray(heading, markers_mm.dtype))
+    return m @ jnp.swapaxes(rot, -1, -2) + jnp.asarray(root, markers_mm.dtype)[..., None, :]
+
+
+def midpoint_markers(world, midpoints):
+    """``world`` (..., M, 3) with each ``(m, (a, b))`` of ``midpoints`` replaced
+    by the midpoint of markers a and b (how COCO's pelvis and neck are made)."""
+    if not midpoints:
+        return world
+    idx = np.arange(world.shape[-2])
+    a, b = idx.copy(), idx.copy()
+    for m, (i, j) in midpoints:
+        a[m], b[m] = i, j
+    return 0.5 * (world[..., a, :] + world[..., b, :])
+
+
+def pixel_log_likelihood(uv, front, observation, sigma_px, truncate_px):
+    """``−½ Σ_observed min(‖uv − z‖², τ²) / σ²``; a marker not in ``front``
+    costs :data:`BEHIND_PX` pixels."""
+    _check_shape(uv, observation)
+    seen = observation.mask > 0
+    points = jnp.where(seen[..., None], observation.points, 0)
+    d2 = jnp.where(front, jnp.sum((uv - points) ** 2, -1), BEHIND_PX**2)
+    d2 = _squared(d2, truncate_px)
+    return -0.5 * jnp.sum(jnp.where(seen, d2, 0), -1) / sigma_px**2
+
+
+def observed_extent(observation):
+    """``(extent_px, extent_mm, ok)``: the vertical pixel extent of the
+    observed keypoints, the nominal height difference (mm) of the markers at
+    its top and bottom, and whether both are large enough to read a scale
+    from (at least 300 mm nominally, more than 1 px)."""
+    seen = observation.mask > 0
+    v = observation.points[..., 1]
+    nominal = jnp.asarray(NOMINAL_HEIGHT_MM, v.dtype)
+    v_lo = jnp.where(seen, v, jnp.inf)
+    v_hi = jnp.where(seen, v, -jnp.inf)
+    top, bottom = jnp.argmin(v_lo, -1), jnp.argmax(v_hi, -1)
+    extent_px = jnp.where(jnp.any(seen, -1), jnp.max(v_hi, -1) - jnp.min(v_lo, -1), 0.0)
+    extent_mm = jnp.take(nominal, top) - jnp.take(nominal, bottom)
+    return extent_px, extent_mm, (extent_mm >= 300.0) & (extent_px > 1.0)
+
+
+def root_pixel(observation, midpoints):
+    """``(uv, lift_mm)``: the pixel the root is anchored at (the observed
+    pelvis, else the hips' midpoint, else the mean of the observed keypoints)
+    and how far (mm) the root lies above it (the nominal root-above-hips
+    height where the pelvis is the hips' midpoint)."""
+    seen = observation.mask > 0
+    pts = jnp.where(seen[..., None], observation.points, 0)
+    mean = jnp.sum(pts, -2) / jnp.maximum(jnp.sum(seen, -1), 1)[..., None]
+    hips = 0.5 * (pts[..., 1, :] + pts[..., 2, :])
+    both = seen[..., 1] & seen[..., 2]
+    uv = jnp.where(seen[..., :1], pts[..., 0, :], jnp.where(both[..., None], hips, mean))
+    derived = any(m == 0 for m, _ in midpoints)
+    lift = jnp.where(seen[..., 0] if derived else both & ~seen[..., 0], PELVIS_ABOVE_HIPS_MM, 0.0)
+    return uv, lift
+
+
 @dataclass(frozen=True)
 class Perspective:
     """2D keypoints (pixels) seen through a known pinhole camera
@@ -304,15 +395,7 @@ class Perspective:
         markers lowest and highest in the image; ``default_depth_mm`` when
         fewer than two markers, or markers less than 300 mm apart nominally,
         are observed."""
-        seen = observation.mask > 0
-        v = observation.points[..., 1]
-        nominal = jnp.asarray(NOMINAL_HEIGHT_MM, v.dtype)
-        v_lo = jnp.where(seen, v, jnp.inf)
-        v_hi = jnp.where(seen, v, -jnp.inf)
-        top, bottom = jnp.argmin(v_lo, -1), jnp.argmax(v_hi, -1)
-        extent_px = jnp.where(jnp.any(seen, -1), jnp.max(v_hi, -1) - jnp.min(v_lo, -1), 0.0)
-        extent_mm = jnp.take(nominal, top) - jnp.take(nominal, bottom)
-        ok = (extent_mm >= 300.0) & (extent_px > 1.0)
+        extent_px, extent_mm, ok = observed_extent(observation)
         return jnp.where(ok, self.fy * extent_mm / jnp.where(ok, extent_px, 1.0), self.default_depth_mm)
 
     def anchor(self, observation):
@@ -320,49 +403,49 @@ class Perspective:
         read off the observation only: on the ray through the observed pelvis
         pixel (else the midpoint of the observed hips, else the mean of the
         observed keypoints), at :meth:`anchor_depth`."""
-        seen = observation.mask > 0
-        pts = jnp.where(seen[..., None], observation.points, 0)
-        mean = jnp.sum(pts, -2) / jnp.maximum(jnp.sum(seen, -1), 1)[..., None]
-        hips = 0.5 * (pts[..., 1, :] + pts[..., 2, :])
-        both = seen[..., 1] & seen[..., 2]
-        uv = jnp.where(seen[..., :1], pts[..., 0, :], jnp.where(both[..., None], hips, mean))
+        uv, lift = root_pixel(observation, self.midpoints)
         point = self._ray_point(uv, self.anchor_depth(observation))
-        # A pelvis read as the hips' midpoint (COCO) lies below the root: lift the anchor by the nominal
-        # root-above-hips height.
-        derived = any(m == 0 for m, _ in self.midpoints)
-        lift = jnp.where(seen[..., 0] if derived else both & ~seen[..., 0], PELVIS_ABOVE_HIPS_MM, 0.0)
         return point + jnp.stack([jnp.zeros_like(lift), lift, jnp.zeros_like(lift)], -1).astype(point.dtype)
 
     def root_position(self, position, observation):
-        """The hypothesis' root (pelvis) position in the world, mm (3,)."""
-        a = self.anchor(observation)
+        """The hypothesis' root (pelvis) position in the world, mm (3,): the
+        anchor (or, for an :class:`Anchored` observation, its track's root)
+        plus the offsets."""
+        a = observation.root if isinstance(observation, Anchored) else self.anchor(observation)
         return a + jnp.stack([position["root_x"], position["root_y"], position["root_z"]], -1).astype(a.dtype)
 
     offset = root_position  # what estimate._reproject reports as the image offset
+
+    def heading(self, position, observation):
+        """The hypothesis' heading (radians about +y): the free parameter, plus
+        the track's heading for an :class:`Anchored` observation."""
+        return track_heading(position, observation)
 
     # -------------------------------------------------------- rendering
 
     def world_markers(self, markers_mm, position, observation):
         """The zero-root markers turned by the heading and placed at the root position (world, mm)."""
-        m = markers_mm - markers_mm[..., :1, :]
-        rot = _rot_y(jnp.asarray(position["heading"], markers_mm.dtype))
-        return m @ jnp.swapaxes(rot, -1, -2) + self.root_position(position, observation)[..., None, :]
+        return place_markers(markers_mm, self.root_position(position, observation), self.heading(position, observation))
 
     def _pixels(self, world):
         dtype = world.dtype
         R, t = jnp.asarray(self.R, dtype), jnp.asarray(self.t, dtype)
-        if self.midpoints:
-            idx = np.arange(world.shape[-2])
-            a, b = idx.copy(), idx.copy()
-            for m, (i, j) in self.midpoints:
-                a[m], b[m] = i, j
-            world = 0.5 * (world[..., a, :] + world[..., b, :])
+        world = midpoint_markers(world, self.midpoints)
         Xc = world @ R.T + t
         Z = Xc[..., 2]
         front = Z > MIN_DEPTH_MM
         safe = jnp.where(front, Z, 1.0)
         uv = jnp.stack([self.fx * Xc[..., 0] / safe + self.cx, self.fy * Xc[..., 1] / safe + self.cy], -1)
         return jnp.where(front[..., None], uv, 0.0), front
+
+    def scale(self, position, observation):
+        """A pinhole camera has no weak-perspective scale: 1 (the trackers' shared interface)."""
+        return jnp.ones_like(jnp.asarray(position["heading"]))
+
+    def pixels(self, world, scale=None):
+        """Pixels (..., M, 2) of world points (..., M, 3); NaN at or behind the camera."""
+        uv, front = self._pixels(world)
+        return jnp.where(front[..., None], uv, jnp.nan)
 
     def render(self, markers_mm, position=None, observation=None):
         """Pixels (M, 2) of the hypothesis (NaN for a marker at or behind the
@@ -376,12 +459,7 @@ class Perspective:
     def log_likelihood(self, markers_mm, observation: Observation, position=None):
         world = markers_mm if position is None else self.world_markers(markers_mm, position, observation)
         uv, front = self._pixels(world)
-        _check_shape(uv, observation)
-        seen = observation.mask > 0
-        points = jnp.where(seen[..., None], observation.points, 0)
-        d2 = jnp.where(front, jnp.sum((uv - points) ** 2, -1), BEHIND_PX**2)
-        d2 = _squared(d2, self.truncate_px)
-        return -0.5 * jnp.sum(jnp.where(seen, d2, 0), -1) / self.sigma_px**2
+        return pixel_log_likelihood(uv, front, observation, self.sigma_px, self.truncate_px)
 
 
 jax.tree_util.register_dataclass(

@@ -129,3 +129,24 @@ def test_plot_latent_spaces_layout_and_saved_model(tmp_path, model, capsys):
                                                     "--no-variance"]))
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert f"loaded from {path}" in capsys.readouterr().out
+
+
+def test_keypoints_to_bvh_example(model, data_dir, tmp_path, capsys):
+    """The keypoints-to-BVH tutorial's script, on 8 frames at a tiny budget."""
+    from PIL import Image
+
+    example = load_example("keypoints_to_bvh")
+    model.save(tmp_path / "model.npz")
+    args = example.build_parser().parse_args(["--model", str(tmp_path / "model.npz"), "--frames", "1:30:4",
+                                              "--particles", "30", "--layers", "3", "--out", str(tmp_path / "kp"),
+                                              "--data-dir", str(data_dir)])
+    r = example.main(args)
+    assert r["bvh_root_gap_mm"] < 1.0
+    assert len(r["estimate"]["frames"]) == 8 and r["estimate"]["mpjpe_mm"] > 0
+    with Image.open(r["gif"]) as gif:
+        assert gif.n_frames == 8
+    with Image.open(r["png"]) as png:
+        assert png.size[0] > 100
+    for name in ("camera.json", "keypoints.json", "estimate.json", "estimate.bvh"):
+        assert (tmp_path / "kp" / name).is_file(), name
+    assert "MPJPE" in capsys.readouterr().out

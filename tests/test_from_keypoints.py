@@ -205,9 +205,153 @@ def test_the_command_line_from_a_keypoint_file_to_json_and_bvh(model, data_dir, 
     assert 0 < out["pa_mpjpe_mm"] <= out["mpjpe_mm"] < 1000
     bvh = parse_bvh(tmp_path / "out.bvh")
     assert bvh.motion.shape[0] == 6 and bvh.frame_time == pytest.approx(1 / 12)
+    # Without a camera: weak perspective (no MPJPE: its world is the image's), and the animation.
+    assert cli.main([*base, "--particles", "50", "--layers", "4", "--truth", "35_01:1:60:10", "--json",
+                     str(tmp_path / "weak.json"), "--animation", str(tmp_path / "out.gif")]) == 0
+    weak = json.loads((tmp_path / "weak.json").read_text())
+    assert weak["camera"] == "weak-perspective" and weak["mpjpe_mm"] is None and weak["pa_mpjpe_mm"] > 0
+    assert weak["tracked_passes"] == 1 and np.asarray(weak["positions_mm"]).shape == (6, 15, 3)
+    from PIL import Image
+
+    with Image.open(tmp_path / "out.gif") as gif:
+        assert gif.n_frames == 6
     capsys.readouterr()
-    for argv, text in ((base, "needs --camera"),
+    for argv, text in (([*base, "--track-passes", "-1"], "--track-passes must be >= 0"),
                        ([*base, "--camera", str(tmp_path / "cam.json"), "--test", "35_01:1:9"], "drop --test")):
         assert cli.main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and text in err[0], err
+
+
+# ---------------------------------------------------------------- weak perspective and tracking
+
+
+def _upright(scale_to=1.0):
+    """Zero-root markers whose heights are the nominal ones (pelvis at 0)."""
+    from hgp_ppl.observation import NOMINAL_HEIGHT_MM
+
+    m = np.zeros((15, 3))
+    m[:, 1] = np.asarray(NOMINAL_HEIGHT_MM) - NOMINAL_HEIGHT_MM[0]
+    m[:, 0] = np.linspace(-200, 200, 15)
+    m[:, 2] = np.linspace(100, -100, 15)
+    m -= m[0]  # the pelvis at the origin
+    return (scale_to * m).astype(np.float32)
+
+
+def test_weak_perspective_is_a_scaled_orthographic_view():
+    from hgp_ppl.weak_perspective import WeakPerspective
+
+    wp = WeakPerspective.for_keypoints(width=1000, height=800)
+    assert (wp.cx, wp.cy) == (500.0, 400.0)
+    m = _upright()
+    s_true, root = 0.3, np.array([400.0, 900.0, 0.0])
+    uv = np.stack([500.0 + s_true * (root[0] + m[:, 0]), 400.0 - s_true * (root[1] + m[:, 1])], -1)
+    obs = _obs(uv)
+    # The anchor reads the scale off the nominal heights exactly, and the root at the observed pelvis.
+    assert float(wp.anchor_scale(obs)) == pytest.approx(s_true, rel=1e-5)
+    assert np.allclose(np.asarray(wp.anchor(obs)), root, atol=0.05)
+    zero = {"root_x": jnp.float32(0), "root_y": jnp.float32(0), "log_scale": jnp.float32(0),
+            "heading": jnp.float32(0)}
+    assert np.allclose(np.asarray(wp.render(jnp.asarray(m), zero, obs)), uv, atol=0.05)
+    assert float(wp.log_likelihood(jnp.asarray(m), obs, zero)) == pytest.approx(0.0, abs=1e-3)
+    # A scale change keeps the root's pixel and scales the limbs about it.
+    big = dict(zero, log_scale=jnp.float32(np.log(1.5)))
+    got = np.asarray(wp.render(jnp.asarray(m), big, obs))
+    assert np.allclose(got[0], uv[0], atol=0.05)
+    assert np.allclose(got - got[0], 1.5 * (uv - uv[0]), atol=0.05)
+    assert float(wp.scale(big, obs)) == pytest.approx(1.5 * s_true, rel=1e-5)
+    # The world root follows: its pixel is u = cx + s · X.
+    r = np.asarray(wp.root_position(big, obs))
+    assert 500.0 + 1.5 * s_true * r[0] == pytest.approx(uv[0, 0], abs=0.05)
+    # Heading turns about +y: a half turn mirrors x and z about the pelvis.
+    half = dict(zero, heading=jnp.float32(np.pi))
+    w = np.asarray(wp.world_markers(jnp.asarray(m), half, obs))
+    assert np.allclose(w[:, 0] - w[0, 0], -(m[:, 0] - m[0, 0]), atol=1e-2)
+    assert np.allclose(w[:, 1] - w[0, 1], m[:, 1] - m[0, 1], atol=1e-2)
+
+
+def test_an_anchored_observation_centres_the_root_and_heading():
+    from hgp_ppl.observation import anchored
+    from hgp_ppl.weak_perspective import WeakPerspective
+
+    pm = Perspective.for_camera(_camera())
+    obs = _obs(np.full((15, 2), 500.0))
+    tracked = anchored(obs, [10.0, 20.0, 30.0], 0.5, 2.0)
+    pos = {"root_x": jnp.float32(1.0), "root_y": jnp.float32(2.0), "root_z": jnp.float32(3.0),
+           "heading": jnp.float32(0.25)}
+    assert np.allclose(np.asarray(pm.root_position(pos, tracked)), [11.0, 22.0, 33.0])
+    assert float(pm.heading(pos, tracked)) == pytest.approx(0.75)
+    assert float(pm.heading(pos, obs)) == pytest.approx(0.25)
+    wp = WeakPerspective()
+    wpos = {"root_x": jnp.float32(1.0), "root_y": jnp.float32(2.0), "log_scale": jnp.float32(0.0),
+            "heading": jnp.float32(0.0)}
+    assert float(wp.scale(wpos, tracked)) == pytest.approx(2.0)
+    assert np.allclose(np.asarray(wp.root_position(wpos, tracked)), [11.0, 22.0, 30.0])
+
+
+def test_robust_lines_follow_a_steady_motion_and_ignore_outliers():
+    from hgp_ppl.from_keypoints import circular_median, robust_heading_line, robust_line
+
+    t = np.array([1.0, 5, 9, 13, 17, 25, 29])  # a gap: frame 21 is missing
+    x = np.stack([3.0 * t + 10, -t], -1)
+    assert np.allclose(robust_line(t, x, 2), x)  # exact on a line, the ends included
+    bad = x.copy()
+    bad[3, 0] += 500.0  # one outlier in each window of 5
+    assert np.allclose(robust_line(t, bad, 2)[:, 0], x[:, 0])
+    assert np.allclose(robust_line(t, x, 0), x)
+    # Headings either side of ±π: the circular median stays near π, where an average of the numbers is 0.
+    h = np.array([3.1, -3.1, 3.05, -3.12, 3.0])
+    assert np.all(np.cos(circular_median(h, 2)) < -0.99)
+    # A person turning steadily through ±π is followed.
+    turn = np.angle(np.exp(1j * (3.0 + 0.05 * t)))
+    got = robust_heading_line(t, turn, 2)
+    assert np.allclose(np.angle(np.exp(1j * (got - turn))), 0.0, atol=1e-9)
+
+
+def test_track_config_errors():
+    from hgp_ppl.errors import DataError
+    from hgp_ppl.from_keypoints import TrackConfig, track_config
+
+    assert track_config(None) == TrackConfig() and track_config(False).passes == 0
+    assert track_config({"passes": 2, "window": 3}) == TrackConfig(passes=2, window=3)
+    for bad, text in (({"passes": -1}, "passes"), ({"window": 1.5}, "window"), ({"root_sd_mm": 0}, "root_sd_mm"),
+                      ({"speed": 1}, "unknown option"), ("yes", "must be True")):
+        with pytest.raises(DataError, match=text):
+            track_config(bad)
+
+
+@pytest.mark.slow
+def test_tracking_steadies_the_root(model, walk35):
+    """On 24 noisy frames of 35_01 seen from the side, the tracked pass' root
+    is nearer the truth than every frame's own (measured on the 90-frame
+    benchmark: 122 -> 71 mm), and the world error falls with it."""
+    from hgp_ppl.data import Trial
+    from hgp_ppl.from_keypoints import estimate_keypoints, keypoint_observation_model, prepare_keypoints
+    from hgp_ppl.keypoints import Keypoints, markers_from_keypoints
+    from hgp_ppl.project import project_motion
+
+    idx = np.arange(24)  # AMC frames 1, 5, ..., 93
+    trial = Trial(walk35.name, walk35.skeleton, walk35.source_skeleton, walk35.motion.select(
+        [int(n) for n in walk35.frame_numbers[idx]]), walk35.layout, walk35.channels[idx], walk35.root[idx])
+    from hgp_ppl.from_keypoints import truth_world_markers
+
+    target = truth_world_markers(trial)[:, 0].mean(0)
+    cam = Camera.looking_at(target + [4000.0, 0, 0], target, fx=1000.0, width=1920, height=1080)
+    raw, visible, _ = project_motion(trial.source_skeleton, trial.motion, cam, "coco17", noise_px=3.0, drop=0.1,
+                                     seed=0)
+    points, mask = markers_from_keypoints(raw, "coco17")
+    kp = Keypoints(frames=[int(n) for n in trial.frame_numbers], points=points, mask=mask, raw=raw,
+                   confidence=visible.astype(float), format="coco17", source="<synthetic>")
+    om = keypoint_observation_model(cam, "coco17")
+    plan = prepare_keypoints(model, om, particles=100, layers=6, track={"passes": 1})
+    tracked = estimate_keypoints(model, kp, cam, seed=0, truth=trial, prepared=plan)
+    single = estimate_keypoints(model, kp, cam, seed=0, truth=trial, prepared=type(plan)(plan.first, None, plan.track))
+    assert tracked.tracked_passes == 1 and single.tracked_passes == 0
+    assert tracked.logdensity_evaluations == 2 * single.logdensity_evaluations
+    truth_root = tracked.truth_positions_mm[:, 0]
+
+    def root_err(e):
+        return np.mean(np.linalg.norm(e.root_positions_mm - truth_root, axis=1))
+
+    assert root_err(tracked) < root_err(single) - 10.0, (root_err(tracked), root_err(single))
+    assert np.mean(tracked.mpjpe_mm) < np.mean(single.mpjpe_mm)
