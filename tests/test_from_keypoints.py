@@ -205,6 +205,13 @@ def test_the_command_line_from_a_keypoint_file_to_json_and_bvh(model, data_dir, 
     assert 0 < out["pa_mpjpe_mm"] <= out["mpjpe_mm"] < 1000
     bvh = parse_bvh(tmp_path / "out.bvh")
     assert bvh.motion.shape[0] == 6 and bvh.frame_time == pytest.approx(1 / 12)
+    # An independent reader (bvhio, from PyPI) finds the JSON's 15 markers at the BVH's joints.
+    from test_bvh_writer import _bvhio_points
+
+    names, joints, _, _ = _bvhio_points(tmp_path / "out.bvh")
+    rows = [names.index("root" if bone == "root" else (bone if end == "start" else f"{bone} End Site"))
+            for _, bone, end in MARKERS]
+    assert np.abs(joints[:, rows] - np.asarray(out["positions_mm"])).max() < 1.0
     # Without a camera: weak perspective (no MPJPE: its world is the image's), and the animation.
     assert cli.main([*base, "--particles", "50", "--layers", "4", "--truth", "35_01:1:60:10", "--json",
                      str(tmp_path / "weak.json"), "--animation", str(tmp_path / "out.gif")]) == 0
