@@ -92,6 +92,7 @@ def main(argv=None) -> int:
     p.add_argument("--models", nargs="+", default=["hgplvm", "gpdm"])
     p.add_argument("--passes", type=int, default=1, help="tracked passes after the first (0: frames independent)")
     p.add_argument("--no-camera", action="store_true", help="weak perspective: the camera file is not given")
+    p.add_argument("--refine", default="none", help="a refinement stage after the search (H-GPLVM only)")
     p.add_argument("--bvh", default=None, help="write the H-GPLVM's first seed as BVH here")
     p.add_argument("--json", default=None, help="write the H-GPLVM's first seed's JSON here")
     p.add_argument("--results", default=None, help="write the table's rows as JSON here")
@@ -123,7 +124,8 @@ def main(argv=None) -> int:
                                      track={"passes": args.passes})
         for seed in args.seeds:
             t0 = time.perf_counter()
-            est = estimate_keypoints(model, kp, camera, seed=seed, truth=trial, prepared=prepared)
+            est = estimate_keypoints(model, kp, camera, seed=seed, truth=trial, prepared=prepared,
+                                     refine=args.refine if name == "hgplvm" else "none")
             wall = time.perf_counter() - t0
             mpjpe = float("nan") if est.mpjpe_mm is None else float(np.mean(est.mpjpe_mm))
             rows.append((name, seed, mpjpe, float(np.mean(est.pa_mpjpe_mm)),
@@ -143,6 +145,7 @@ def main(argv=None) -> int:
         keys = ("model", "seed", "mpjpe_mm", "pa_mpjpe_mm", "expected_error_mm", "reprojection_px", "root_error_mm",
                 "wall_seconds")
         table = {"settings": {"frames": args.frames, "passes": args.passes, "camera": not args.no_camera,
+                              "refine": args.refine,
                               "root_sd_mm": args.root_sd_mm, "sigma_px": args.sigma_px},
                  "rows": [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in zip(keys, r)}
                           for r in rows]}
