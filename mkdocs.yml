@@ -87,6 +87,13 @@ plugins:
 
 nav:
   - Home: index.md
+  - Tutorials (executed):
+      - Quickstart: tutorials/quickstart.md
+      - Your own hierarchy: tutorials/custom-hierarchy.md
+      - "Write your own sampler": tutorial-write-your-own-sampler.md
+      - "Comparing samplers: the APF and emcee": tutorial-apf-vs-emcee.md
+      - From 2D keypoints to a BVH file: tutorial-keypoints-to-bvh.md
+      - Reading results in ArviZ: tutorials/arviz.md
   - Getting started:
       - Skeletons, poses and markers: skeletons.md
       - The H-GPLVM and its generative API: model.md
@@ -100,15 +107,12 @@ nav:
       - emcee: samplers/emcee.md
       - Adaptive tempered SMC: samplers/smc.md
       - NUTS and MALA: samplers/gradient.md
-      - "Tutorial: the APF and emcee": tutorial-apf-vs-emcee.md
-      - "Tutorial: write your own sampler": tutorial-write-your-own-sampler.md
       - Backed-off targets: backed-off.md
       - Refinement: refinement.md
       - Comparing samplers: compare.md
   - Keypoints, cameras and BVH:
       - 2D keypoints, cameras and 3D errors: keypoints.md
       - From 2D keypoints to a BVH file: from-keypoints.md
-      - "Tutorial: keypoints to BVH": tutorial-keypoints-to-bvh.md
   - Performance:
       - Where a run's seconds go: performance.md
       - GPUs: gpus.md
