@@ -429,6 +429,9 @@ def run_reproduce(args: argparse.Namespace) -> int:
     result = experiment(data_dir=args.data_dir, test=args.test, seeds=args.seeds, particles=args.particles,
                         layers=args.layers, plots_dir=args.plots, progress=not args.quiet,
                         use_cache=not args.no_cache, training_seeds=args.training_seeds)
+    from .experiments.report import machine
+
+    result["machine"] = machine()
     print(f"{title}: train {', '.join(result['protocol']['train'])}; test {result['protocol']['test']}")
     print(format_table(result))
     if args.plots:

@@ -12,6 +12,24 @@ METHOD_LABELS = {"hgplvm_apf": "H-GPLVM + APF", "gpdm_apf": "GPDM + APF",
                  "hgplvm_apf_flat": "H-GPLVM, full back-off"}
 
 
+def machine() -> dict:
+    """Where a result was measured: OS, CPU, core count, Python, JAX and its devices."""
+    import os
+    import platform
+
+    import jax
+
+    cpu = platform.processor() or None
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            cpu = next((line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    return {"system": platform.system(), "architecture": platform.machine(), "cpu": cpu, "cpus": os.cpu_count(),
+            "python": platform.python_version(), "jax": jax.__version__,
+            "devices": [f"{d.platform}:{d.id}" for d in jax.devices()]}
+
+
 def format_table(result: dict) -> str:
     """The results table (mean ± sd over seeds), beside the paper's numbers where it has them."""
     paper = result.get("paper", {})

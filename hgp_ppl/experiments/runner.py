@@ -79,7 +79,9 @@ def summarise(runs: list[Estimate], seeds: list[int], training_seeds: int = 1) -
         out["per_frame"][key] = np.mean([getattr(r, key) for r in runs], axis=0).tolist()
     for part in out.get("parts", {}):
         for key in ERRORS:
-            out["parts"][part][key] = float(np.mean([np.mean(r.parts[part][key]) for r in runs]))
+            means = [float(np.mean(r.parts[part][key])) for r in runs]
+            out["parts"][part][key] = float(np.mean(means))
+            out["parts"][part][f"{key}_sd"] = float(np.std(means, ddof=1)) if len(means) > 1 else 0.0
     if "reprojection_error_mm" in out:
         for key in ERRORS:
             out["reprojection_error_mm"][key] = float(np.mean([np.mean(r.reprojection[key]) for r in runs]))
