@@ -315,8 +315,24 @@ def root_pixel(observation, midpoints):
     return uv, lift
 
 
+class GaussianFreeParameters:
+    """``log_prior`` and ``sample_prior`` for a model whose ``free_parameters``
+    ``{name: sd}`` each have the prior N(0, sd²), independently."""
+
+    def log_prior(self, position):
+        total = 0.0
+        for name, sd in self.free_parameters.items():
+            total = total - 0.5 * ((position[name] / sd) ** 2 + LOG_2PI) - np.log(sd)
+        return total
+
+    def sample_prior(self, rng_key) -> dict:
+        names = self.free_parameters
+        keys = jax.random.split(rng_key, len(names))
+        return {name: sd * jax.random.normal(k, ()) for k, (name, sd) in zip(keys, names.items())}
+
+
 @dataclass(frozen=True)
-class Perspective:
+class Perspective(GaussianFreeParameters):
     """2D keypoints (pixels) seen through a known pinhole camera
     (:class:`hgp_ppl.camera.Camera`: ``X_c = R X_w + t``, ``u = fx X_c/Z_c +
     cx``, ``v = fy Y_c/Z_c + cy``), the person's root position and heading
@@ -366,16 +382,6 @@ class Perspective:
     def free_parameters(self) -> dict:
         return {"root_x": self.root_sd_mm, "root_y": self.height_sd_mm, "root_z": self.root_sd_mm,
                 "heading": self.heading_sd}
-
-    def log_prior(self, position):
-        total = 0.0
-        for name, sd in self.free_parameters.items():
-            total = total - 0.5 * ((position[name] / sd) ** 2 + LOG_2PI) - np.log(sd)
-        return total
-
-    def sample_prior(self, rng_key) -> dict:
-        keys = jax.random.split(rng_key, 4)
-        return {name: sd * jax.random.normal(k, ()) for k, (name, sd) in zip(keys, self.free_parameters.items())}
 
     # -------------------------------------------------------- the anchor
 

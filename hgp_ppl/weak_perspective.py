@@ -31,9 +31,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .observation import (
-    LOG_2PI,
     MIDPOINTS,
     Anchored,
+    GaussianFreeParameters,
     midpoint_markers,
     observed_extent,
     pixel_log_likelihood,
@@ -44,7 +44,7 @@ from .observation import (
 
 
 @dataclass(frozen=True)
-class WeakPerspective:
+class WeakPerspective(GaussianFreeParameters):
     """2D keypoints (pixels) seen through an unknown camera, as a scaled
     orthographic view whose scale, root offset and heading are searched
     (module docstring; docs/from-keypoints.md).  Build it with
@@ -76,16 +76,6 @@ class WeakPerspective:
     def free_parameters(self) -> dict:
         return {"root_x": self.root_sd_mm, "root_y": self.root_sd_mm, "log_scale": self.log_scale_sd,
                 "heading": self.heading_sd}
-
-    def log_prior(self, position):
-        total = 0.0
-        for name, sd in self.free_parameters.items():
-            total = total - 0.5 * ((position[name] / sd) ** 2 + LOG_2PI) - np.log(sd)
-        return total
-
-    def sample_prior(self, rng_key) -> dict:
-        keys = jax.random.split(rng_key, 4)
-        return {name: sd * jax.random.normal(k, ()) for k, (name, sd) in zip(keys, self.free_parameters.items())}
 
     # -------------------------------------------------------- the anchor
 
