@@ -3,7 +3,7 @@ site_description: >-
   3D human pose estimation with the hierarchical GP-LVM, as a generative program
   that samplers plug into.
 docs_dir: docs
-site_dir: build/site  # build/ is git-ignored
+site_dir: site  # git-ignored
 strict: true
 # docs/hooks/ holds build code (a Griffe extension and an MkDocs hook), not pages.
 exclude_docs: |
