@@ -67,15 +67,18 @@ class Skeleton:
 
     @property
     def bone_names(self) -> tuple[str, ...]:
+        """The bones' names, in topological order (parents first)."""
         return tuple(b.name for b in self.bones)
 
     def bone(self, name: str) -> Bone:
+        """The bone named ``name``; a :class:`KeyError` naming the skeleton's file if there is none."""
         try:
             return self.bones[self._index[name]]
         except KeyError:
             raise KeyError(f"skeleton {self.path} has no bone {name!r}") from None
 
     def has_bone(self, name: str) -> bool:
+        """Whether the skeleton has a bone named ``name``."""
         return name in self._index
 
     def dof_count(self, name: str) -> int:

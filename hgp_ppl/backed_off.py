@@ -107,10 +107,12 @@ class BackedOff:
     # ------------------------------------------------------------ PyTree
 
     def tree_flatten(self):
+        """PyTree leaves ``(model, bandwidth)``; the depth is static."""
         return (self.model, self.bandwidth), self.depth
 
     @classmethod
     def tree_unflatten(cls, depth, children):
+        """Rebuild from :meth:`tree_flatten`'s output without checking the depth again."""
         self = object.__new__(cls)
         self.model, self.bandwidth = children
         self.depth = depth
@@ -133,6 +135,7 @@ class BackedOff:
 
     @property
     def keeps_root(self) -> bool:
+        """Whether the root's latent is part of a position (then the target is a mixture)."""
         return self.model.tree.root in self.kept_nodes
 
     @property
@@ -141,45 +144,57 @@ class BackedOff:
         return self.model.num_components if self.keeps_root else 1
 
     def component(self, activity) -> BackedOffActivity:
+        """The target given ``activity`` (may be traced): a
+        :class:`BackedOffActivity` (the activity matters only when the root is kept)."""
         return BackedOffActivity(self, jnp.asarray(activity, jnp.int32))
 
     # ------------------------------------------------------------ what the model supplies (host side too)
 
     @property
     def observation_model(self):
+        """The model's observation model."""
         return self.model.observation_model
 
     @property
     def free_parameters(self) -> dict:
+        """The observation model's free parameters, as the model's: ``{name: dispersion sd}``."""
         return self.model.free_parameters
 
     @property
     def skeleton(self):
+        """The model's skeleton: host side only."""
         return self.model.skeleton
 
     @property
     def layout(self):
+        """The model's pose layout (:class:`~hgp_ppl.pose.PoseLayout`): host side only."""
         return self.model.layout
 
     @property
     def trained(self):
+        """The model's training record: host side only."""
         return self.model.trained
 
     @property
     def activities(self) -> tuple[str, ...]:
+        """The model's activity names, one per mixture component."""
         return self.model.activities
 
     @property
     def marker_names(self) -> tuple[str, ...]:
+        """The names of the 15 markers, as the model's."""
         return self.model.marker_names
 
     def markers(self, pose):
+        """The model's kinematics: pose (50,) -> 15 markers (15, 3) in mm, zero root."""
         return self.model.markers(pose)
 
     def markers_batch(self, poses):
+        """The model's :meth:`~hgp_ppl.model.HGPLVM.markers_batch`: poses (..., 50) -> (..., 15, 3) mm."""
         return self.model.markers_batch(poses)
 
     def with_observation_model(self, observation_model) -> BackedOff:
+        """The same cut (depth and bandwidth) of the model with another observation model."""
         return BackedOff(self.model.with_observation_model(observation_model), self.depth, self.bandwidth)
 
     def training_latents(self, node: str):
@@ -217,6 +232,7 @@ class BackedOff:
         return self.model.log_likelihood(position, observation)
 
     def logdensity(self, position: dict, observation):
+        """``log_prior + log_likelihood`` of ``position`` for ``observation``: a scalar."""
         return self.log_prior(position) + self.log_likelihood(position, observation)
 
     def decode(self, position: dict):

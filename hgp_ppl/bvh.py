@@ -81,6 +81,7 @@ class Bvh:
 
     @property
     def frame_count(self) -> int:
+        """The number of frames (rows of ``motion``)."""
         return int(self.motion.shape[0])
 
     def __len__(self) -> int:
@@ -88,10 +89,12 @@ class Bvh:
 
     @property
     def frame_rate(self) -> float:
+        """Frames per second: 1 / ``frame_time``."""
         return 1.0 / self.frame_time
 
     @property
     def num_channels(self) -> int:
+        """The number of channels per frame (columns of ``motion``)."""
         return int(self.motion.shape[1])
 
     @property
@@ -101,6 +104,7 @@ class Bvh:
 
     @property
     def parents(self) -> tuple[int, ...]:
+        """Each joint's parent index into ``joints`` (-1 for a ROOT), in file order."""
         return tuple(j.parent for j in self.joints)
 
     def index(self, name: str) -> int:
@@ -111,9 +115,11 @@ class Bvh:
             raise KeyError(f"{self.path} has no joint {name!r}") from None
 
     def joint(self, name: str) -> BvhJoint:
+        """The joint named ``name``; a :class:`KeyError` naming the file if there is none."""
         return self.joints[self.index(name)]
 
     def has_joint(self, name: str) -> bool:
+        """Whether the file has a joint named ``name``."""
         return name in self._index
 
     def column(self, joint: str, channel: str) -> int:

@@ -155,6 +155,8 @@ class Camera:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
     def to_json(self) -> dict:
+        """The camera as JSON ``{fx, fy, cx, cy, R, t, width, height}`` (``R`` and
+        ``t`` as nested lists), the form :func:`load_camera` reads."""
         return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy, "R": self.R.tolist(),
                 "t": self.t.tolist(), "width": self.width, "height": self.height}
 

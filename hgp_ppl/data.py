@@ -96,6 +96,8 @@ def data_dir(override: str | os.PathLike | None = None) -> Path | None:
 
 
 def cache_dir() -> Path:
+    """The download cache: ``$HGP_PPL_CACHE_DIR`` if set, else
+    ``$XDG_CACHE_HOME/hgp-ppl`` (default ``~/.cache/hgp-ppl``).  Not created here."""
     if os.environ.get("HGP_PPL_CACHE_DIR"):
         return Path(os.environ["HGP_PPL_CACHE_DIR"])
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
@@ -431,10 +433,12 @@ class Trial:
 
     @property
     def frame_numbers(self) -> np.ndarray:
+        """The AMC frame number of each frame (frames,)."""
         return self.motion.frame_numbers
 
     @property
     def poses(self) -> np.ndarray:
+        """The 50-D pose of each frame (frames, 50) in degrees: the channels in pose-layout order."""
         return self.channels[:, np.asarray(self.layout.kinematic_index)]
 
     def __len__(self) -> int:

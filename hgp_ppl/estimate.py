@@ -58,6 +58,24 @@ def check_seed(seed) -> int:
 
 @dataclass
 class Estimate:
+    """What :func:`estimate` found for a trial's frames, with its errors against the truth.
+
+    ``sampler``: the sampler's name; ``frames``: the AMC frame numbers (F);
+    ``optimistic_error_mm``, ``weighted_error_mm``, ``expected_error_mm``: (F,) mm,
+    the best particle's, the weighted mean of the particles', and the expected
+    pose's mean marker error (:func:`~hgp_ppl.metrics.three_errors_mm`);
+    ``logdensity_evaluations``: the search's and the refinement's;
+    ``seconds``, ``compile_seconds``: the search over all frames after compilation,
+    and the compilation; ``poses`` (F, N, 50), ``weights`` (F, N),
+    ``expected_pose`` (F, 50): the final particles; ``truth_markers`` (F, 15, 3) mm;
+    ``particles``: the position PyTree (F, N, ...); ``components`` (F, N): each
+    particle's activity; ``parts``: body part -> the three errors (F,) each;
+    ``reprojection`` (2D only): the three errors over observed markers in the image;
+    ``image_offset`` (2D: (F,) mm), ``observed_points``, ``image_truth`` (F, 15, d),
+    ``mask`` (F, 15): the image observation; ``refine``, ``refine_evaluations``,
+    ``refine_seconds``, ``refine_compile_seconds``: the refinement after the search
+    (:data:`hgp_ppl.refine.METHODS`); ``chains``: MCMC samplers' draws (F, chains, draws, D)."""
+
     sampler: str
     frames: list[int]
     optimistic_error_mm: np.ndarray  # (F,)

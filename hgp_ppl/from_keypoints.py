@@ -145,6 +145,22 @@ def prepare_keypoints(model, obs_model, *, sampler: str = "apf", particles: int 
 
 @dataclass
 class KeypointEstimate:
+    """3D poses estimated from a keypoint file's frames (docs/from-keypoints.md).
+
+    ``sampler``: the sampler's name; ``frames``: the file's frame numbers (image
+    ids); ``positions_mm`` (F, 15, 3): the markers in the world (the camera file's
+    frame), mm; ``root_positions_mm`` (F, 3): the expected root (pelvis);
+    ``headings`` (F,): radians about +y, the circular mean of the particles';
+    ``expected_pose`` (F, 50); ``weights`` (F, N) normalised; ``particles``: the
+    position PyTree (F, N, ...); ``reprojection_px`` (F,): the expected hypothesis
+    against the observed keypoints; ``logdensity_evaluations``, ``seconds``,
+    ``compile_seconds``, ``refine``: the search; ``observation_model``, ``model``:
+    what searched.  With the truth: ``mpjpe_mm``, ``pa_mpjpe_mm`` (F,),
+    ``zero_root`` (the three zero-root errors, (F,) each) and
+    ``truth_positions_mm`` (F, 15, 3); ``projected_px``, ``observed_px``
+    (F, 15, 2) and ``observed_mask`` (F, 15): the estimate's and the keypoints'
+    pixels; ``tracked_passes``: the tracking passes run."""
+
     sampler: str
     frames: list[int]  # the keypoint file's frame numbers (image ids)
     positions_mm: np.ndarray  # (F, 15, 3) world (camera file's frame), mm
@@ -170,6 +186,10 @@ class KeypointEstimate:
     observed_mask: np.ndarray | None = field(repr=False, default=None)  # (F, 15)
 
     def to_json(self) -> dict:
+        """A JSON summary: the positions (mm, rounded to 3 decimals), roots and
+        headings per frame, the camera kind, the means over frames of the errors
+        (``mpjpe_mm``, ``pa_mpjpe_mm``: None without the truth; ``reprojection_px``;
+        the zero-root errors) and, with the truth, ``per_frame`` errors."""
         out = {
             "sampler": self.sampler,
             "frames": [int(f) for f in self.frames],

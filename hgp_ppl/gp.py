@@ -21,6 +21,7 @@ LOG_2PI = float(jnp.log(2.0 * jnp.pi))
 
 
 def noise_variance(params: RBFBiasParams):
+    """The white-noise variance β⁻¹ = exp(``log_noise``)."""
     return jnp.exp(params.log_noise)
 
 

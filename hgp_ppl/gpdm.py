@@ -50,6 +50,10 @@ def _dynamics_kernel(log_p, X1, X2):
 
 
 def gpdm_negative_log_posterior(params, Y):
+    """The GPDM objective to minimise for poses ``Y`` (N, D): minus the log
+    posterior of ``params = (X (N, q) latents, observation kernel, dynamics
+    kernel)``: the observation GP's marginal likelihood (inverse width fixed at 1),
+    the dynamics GP on x_t -> x_{t+1}, and x_1 ~ N(0, I)."""
     X, obs_p, dyn_p = params
     # The observation kernel's inverse width is fixed at 1 (unit-scale latents):
     # with it free, the latent scale is not identified and the dynamics term
@@ -148,46 +152,58 @@ class GPDMModel(PyTreeModel):
 
     @property
     def gpdms(self) -> list[TrainedGPDM]:
+        """The trained GPDMs, one per activity: host side only."""
         return self._host(self._gpdms, "training record")
 
     @property
     def activities(self) -> tuple[str, ...]:
+        """The activity names, one per mixture component."""
         return tuple(g.name for g in self.gpdms)
 
     @property
     def num_components(self) -> int:
+        """The number of activities (one GPDM each)."""
         return int(self.posterior.X.shape[0])
 
     @property
     def marker_names(self):
+        """The names of the 15 markers."""
         return MARKER_NAMES
 
     @property
     def markers_of(self) -> dict:
+        """The markers each node moves: the one node, ``root``, moves all 15."""
         return {"root": tuple(range(len(MARKER_NAMES)))}
 
     @property
     def free_parameters(self) -> dict:
+        """The observation model's free parameters: ``{name: dispersion sd}``."""
         return dict(self.observation_model.free_parameters)
 
     # ------------------------------------------------------------ hierarchy (one node)
 
     def parent(self, node):
-        return None
+        """``None``: the one node is the root."""
+        return None  # noqa: RET501 (the Hierarchy interface's answer, spelled out)
 
     def children(self, node):
+        """``()``: the one node has no children."""
         return ()
 
     def latent_dim(self, node):
+        """The latent dimension q of the GPDMs (the root's)."""
         return int(self.root_latents_all.shape[1])
 
     def conditional(self, node, parent_latent, component=0):
+        """Refuses (:class:`ValueError`): a GPDM has no node below the root."""
         raise ValueError("a GPDM has a single latent space: nothing below the root")
 
     def walk(self, positions, components, visit, carry=None, *, batched: bool = False):
+        """Nothing to walk below the root: ``(dict(positions), carry)``."""
         return dict(positions), carry
 
     def searchable(self, observation) -> dict:
+        """``{"root": True}``: nothing to back off to."""
         return {"root": jnp.asarray(True)}
 
     def sample_roots(self, rng_key, num: int, sd):
@@ -201,9 +217,12 @@ class GPDMModel(PyTreeModel):
     # ------------------------------------------------------------ target
 
     def component(self, activity) -> GPDMActivity:
+        """The target given ``activity`` (may be traced): a :class:`GPDMActivity`."""
         return GPDMActivity(self, jnp.asarray(activity, jnp.int32))
 
     def sample_prior(self, rng_key) -> dict:
+        """One prior draw: ``{"root": N(0, I) (q,)}`` plus the observation model's
+        free parameters (the same for every activity)."""
         k_root, k_free = jax.random.split(rng_key)
         return {"root": jax.random.normal(k_root, (self.latent_dim("root"),)),
                 **self.observation_model.sample_prior(k_free)}
@@ -213,12 +232,16 @@ class GPDMModel(PyTreeModel):
         return -0.5 * jnp.sum(position["root"] ** 2) - LOG_2PI + self.observation_model.log_prior(position)
 
     def decode(self, position):
+        """Refuses (:class:`TypeError`): only a component decodes (``model.component(a).decode``)."""
         raise TypeError("a GPDM position decodes only given its activity: use model.component(a).decode")
 
     def log_likelihood(self, position, observation):
+        """Refuses (:class:`TypeError`): only a component has a likelihood."""
         raise TypeError("a GPDM position decodes only given its activity: use model.component(a).log_likelihood")
 
     def decode_given(self, position, activity):
+        """The pose (50,) in degrees of ``position``'s root latent under
+        ``activity``'s observation GP: its predictive mean."""
         post = jax.tree.map(lambda v: v[activity], self.posterior)
         mu, _ = predict(post, position["root"])
         return mu
@@ -230,15 +253,20 @@ class GPDMActivity(ComponentTarget):
     """The GPDM baseline given one activity: a plain target."""
 
     def sample_prior(self, rng_key):
+        """One prior draw: the model's (the prior does not depend on the activity)."""
         return self.model.sample_prior(rng_key)
 
     def log_prior(self, position):
+        """The model's log prior of ``position``."""
         return self.model.log_prior(position)
 
     def decode(self, position):
+        """The pose (50,) in degrees: the activity's observation GP's mean at the root latent."""
         return self.model.decode_given(position, self.activity)
 
     def log_likelihood(self, position, observation):
+        """The observation model's log-likelihood of ``observation`` given the
+        markers of the decoded pose (and ``position``'s free parameters)."""
         m = self.model
         return m.observation_model.log_likelihood(m.markers(self.decode(position)), observation, position)
 

@@ -22,6 +22,9 @@ from .pose import LEAF_BONES
 
 @dataclass(frozen=True)
 class NodeSpec:
+    """One node of a :class:`TreeSpec`: its ``name``, ``parent`` (None for the
+    root), ``latent_dim`` q, and, for a leaf, the ``bones`` whose channels it owns."""
+
     name: str
     parent: str | None  # None for the root
     latent_dim: int = 2
@@ -65,36 +68,45 @@ class TreeSpec:
 
     @property
     def root(self) -> str:
+        """The root's name (the node with no parent)."""
         return next(n.name for n in self.nodes if n.parent is None)
 
     @property
     def names(self) -> tuple[str, ...]:
+        """Every node's name, top-down (breadth-first), the root first."""
         return tuple(n.name for n in self.nodes)
 
     def node(self, name: str) -> NodeSpec:
+        """The node named ``name``; a :class:`KeyError` if there is none."""
         for n in self.nodes:
             if n.name == name:
                 return n
         raise KeyError(f"tree has no node {name!r}")
 
     def children(self, name: str) -> tuple[str, ...]:
+        """The children of ``name``, in tree order (``()`` for a leaf)."""
         return tuple(n.name for n in self.nodes if n.parent == name)
 
     def parent(self, name: str) -> str | None:
+        """The parent of ``name`` (None for the root); a :class:`KeyError` for an unknown node."""
         return self.node(name).parent
 
     def is_leaf(self, name: str) -> bool:
+        """Whether ``name`` has no children."""
         return not self.children(name)
 
     @property
     def leaves(self) -> tuple[str, ...]:
+        """The leaves' names, in tree order."""
         return tuple(n.name for n in self.nodes if not self.children(n.name))
 
     @property
     def inner(self) -> tuple[str, ...]:
+        """The names of the nodes with children (the root included), in tree order."""
         return tuple(n.name for n in self.nodes if self.children(n.name))
 
     def depth(self, name: str) -> int:
+        """The depth of ``name``: 0 for the root, 1 for its children, ..."""
         d = 0
         while (name := self.parent(name)) is not None:
             d += 1
@@ -102,29 +114,36 @@ class TreeSpec:
 
     @property
     def num_levels(self) -> int:
+        """The number of levels: 1 + the greatest depth."""
         return 1 + max(self.depth(n) for n in self.names)
 
     def level(self, depth: int) -> tuple[str, ...]:
+        """The names of the nodes at ``depth``, in tree order."""
         return tuple(n for n in self.names if self.depth(n) == depth)
 
     def subtree(self, name: str) -> tuple[str, ...]:
+        """``name`` and every node below it, breadth-first."""
         out = [name]
         for n in out:
             out.extend(self.children(n))
         return tuple(out)
 
     def leaves_below(self, name: str) -> tuple[str, ...]:
+        """The leaves of the subtree at ``name`` (``(name,)`` for a leaf)."""
         return tuple(n for n in self.subtree(name) if self.is_leaf(n))
 
     def leaf_bones(self) -> dict[str, tuple[str, ...]]:
+        """``{leaf: bones}`` for every node that owns bones."""
         return {n.name: n.bones for n in self.nodes if n.bones}
 
     def to_json(self) -> list[dict]:
+        """The nodes as JSON: ``[{name, parent, latent_dim, bones}, ...]``, top-down."""
         return [{"name": n.name, "parent": n.parent, "latent_dim": n.latent_dim, "bones": list(n.bones)}
                 for n in self.nodes]
 
     @classmethod
     def from_json(cls, items: list[dict]) -> TreeSpec:
+        """The tree :meth:`to_json` wrote."""
         return cls(tuple(NodeSpec(d["name"], d["parent"], int(d["latent_dim"]), tuple(d["bones"]))
                          for d in items))
 

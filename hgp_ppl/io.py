@@ -103,6 +103,7 @@ class Archive:
         self._entries = {i.filename: i for i in infos}
 
     def close(self) -> None:
+        """Close the underlying zip file."""
         self._zip.close()
 
     def __enter__(self):
@@ -112,6 +113,7 @@ class Archive:
         self.close()
 
     def fail(self, message: str) -> ParseError:
+        """A :class:`ParseError` naming the archive's file, with ``message`` (returned, not raised)."""
         return ParseError(self.path, None, message)
 
     def meta(self, fmt: str, version: int) -> dict:
@@ -232,6 +234,9 @@ def json_field(d: dict, key: str, t, where: str):
 
 
 def json_value(v, t, where: str):
+    """``v`` checked to be of type ``t`` (a bool is not a number; a float must be
+    finite; an int is accepted for float and returned as a float); else :class:`Bad`
+    naming ``where``."""
     types = (int, float) if t is float else (t,)
     if isinstance(v, bool) and t is not bool or not isinstance(v, types):
         raise Bad(f"{where} is {_short(v)}, expected {_type_name(t)}")
@@ -241,6 +246,7 @@ def json_value(v, t, where: str):
 
 
 def json_numbers(v, n: int, where: str) -> tuple[float, ...]:
+    """``v`` checked to be a list of ``n`` finite numbers, as floats; else :class:`Bad` naming ``where``."""
     if not isinstance(v, list) or len(v) != n:
         raise Bad(f"{where} is {_short(v)}, expected a list of {n} numbers")
     return tuple(json_value(x, float, f"{where}[{i}]") for i, x in enumerate(v))
@@ -268,6 +274,8 @@ def _limit_json(v: float):
 
 
 def skeleton_to_json(s: Skeleton) -> dict:
+    """``s`` as JSON: its fields and every bone's (infinite limits as ``"inf"``
+    and ``"-inf"``), what :func:`skeleton_from_json` reads."""
     return {
         "path": s.path, "name": s.name, "length_unit": s.length_unit, "angle_unit": s.angle_unit,
         "mass": s.mass, "root_order": list(s.root_order), "root_axis_order": s.root_axis_order,

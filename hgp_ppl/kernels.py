@@ -40,10 +40,12 @@ def sq_dist(x1, x2):
 
 
 def rbf(x1, x2, log_variance, log_inverse_width):
+    """The RBF kernel σ² exp(−γ/2 ‖x1 − x2‖²) between rows of ``x1`` (N, q) and ``x2`` (M, q): (N, M)."""
     return jnp.exp(log_variance) * jnp.exp(-0.5 * jnp.exp(log_inverse_width) * sq_dist(x1, x2))
 
 
 def bias(x1, x2, log_bias):
+    """The bias kernel: the constant b = exp(``log_bias``), (N, M) for ``x1`` (N, q), ``x2`` (M, q)."""
     return jnp.full((x1.shape[0], x2.shape[0]), jnp.exp(log_bias))
 
 

@@ -136,6 +136,7 @@ class Keypoints:
 
     @property
     def marker_names(self) -> tuple[str, ...]:
+        """The names of the 15 markers of ``points`` (:data:`MARKER_NAMES`)."""
         return MARKER_NAMES
 
     def __len__(self) -> int:

@@ -101,9 +101,11 @@ class Kinematics:
 
     @property
     def num_channels(self) -> int:
+        """The length of the channel vector."""
         return len(self.channel_names)
 
     def index(self, bone: str) -> int:
+        """The index of ``bone`` in ``bone_names``; a :class:`ValueError` if there is none."""
         return self.bone_names.index(bone)
 
     def point_index(self, bone: str, end: str) -> int:
@@ -267,6 +269,7 @@ def _local_rotations(kin: Kinematics, channels) -> list:
 
 
 def marker_rows(kin: Kinematics, markers=MARKERS) -> tuple[int, ...]:
+    """For each marker of ``markers``, the row of :func:`joint_positions` that holds it."""
     return tuple(kin.point_index(bone, end) for _, bone, end in markers)
 
 

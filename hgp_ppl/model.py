@@ -152,12 +152,16 @@ class HGPLVM(PyTreeModel):
     # ------------------------------------------------------------ files
 
     def save(self, path, extra: dict | None = None) -> None:
+        """Write the model (training record, skeleton and the caller's ``extra`` metadata) to
+        ``path`` (.npz), atomically: :func:`~hgp_ppl.io.save_model`."""
         from .io import save_model
 
         save_model(path, self.trained, self.skeleton, extra)
 
     @classmethod
     def load(cls, path, **kwargs) -> HGPLVM:
+        """The model saved at ``path`` (:meth:`save`); ``kwargs`` go to the constructor
+        (e.g. ``observation_model``)."""
         from .io import load_model
 
         trained, skeleton, _ = load_model(path)
@@ -167,22 +171,27 @@ class HGPLVM(PyTreeModel):
 
     @property
     def nodes(self) -> tuple[str, ...]:
+        """Every node's name, top-down, the root first."""
         return self.tree.names
 
     node_names = nodes
 
     @property
     def root(self) -> str:
+        """The root's name."""
         return self.tree.root
 
     @property
     def leaves(self) -> tuple[str, ...]:
+        """The leaves' names, in tree order."""
         return self.tree.leaves
 
     def parent(self, node: str) -> str | None:
+        """The parent of ``node`` (None for the root)."""
         return self.tree.parent(node)
 
     def children(self, node: str) -> tuple[str, ...]:
+        """The children of ``node``, in tree order (``()`` for a leaf)."""
         return self.tree.children(node)
 
     @property
@@ -191,6 +200,7 @@ class HGPLVM(PyTreeModel):
         return tuple(self.tree.level(d) for d in range(self.tree.num_levels))
 
     def latent_dim(self, node: str) -> int:
+        """The dimension q of ``node``'s latent space."""
         return self.tree.node(node).latent_dim
 
     @property
@@ -200,6 +210,7 @@ class HGPLVM(PyTreeModel):
 
     @property
     def activities(self) -> tuple[str, ...]:
+        """The training activities' names, one per mixture component."""
         return tuple(a.name for a in self.trained.activities)
 
     @property
@@ -209,6 +220,7 @@ class HGPLVM(PyTreeModel):
 
     @property
     def marker_names(self) -> tuple[str, ...]:
+        """The names of the 15 markers."""
         return MARKER_NAMES
 
     @property
@@ -323,6 +335,7 @@ class HGPLVM(PyTreeModel):
         return self.walk(out, activity, visit, rng_key)[0]
 
     def empty_position(self) -> dict:
+        """A position of zero latents, ``{node: (q,)}`` for every node (no free parameters)."""
         return {n: jnp.zeros(self.latent_dim(n)) for n in self.tree.names}
 
     def descend(self, position: dict, activity=0, frontier=None) -> dict:

@@ -156,19 +156,31 @@ class _NoFreeParameters:
 
 @dataclass(frozen=True)
 class Markers3D(_NoFreeParameters):
+    """3D markers (mm) observed directly: the log-likelihood is ``−½ Σ_observed
+    min(‖m − z‖², τ²) / σ²`` (σ = ``sigma_mm``, τ = ``truncate_mm``, None: no
+    truncation).  No free parameters."""
+
     sigma_mm: float = 50.0
     truncate_mm: float | None = None
     dims: int = 3
 
     def log_likelihood(self, markers_mm, observation: Observation, position=None):
+        """The log-likelihood of ``observation`` given markers (15, 3) mm: a scalar."""
         return -0.5 * _masked_sum_of_squares(markers_mm, observation, self.truncate_mm) / self.sigma_mm**2
 
     def render(self, markers_mm, position=None, observation=None):
+        """The markers (15, 3) mm as they are."""
         return markers_mm
 
 
 @dataclass(frozen=True)
 class Orthographic2D:
+    """2D observations: the markers seen side on, ``scale`` · (z + pelvis
+    position, y), with the pelvis' horizontal position a free parameter
+    (``pelvis_offset``, mm, relative to the observation's :meth:`anchor`; prior
+    N(0, ``offset_dispersion_mm``²)).  The log-likelihood is ``−½ Σ_observed
+    min(‖u − z‖², τ²) / σ²`` (σ = ``sigma_mm``, τ = ``truncate_mm``)."""
+
     sigma_mm: float = 10.0
     scale: float = 1.0
     truncate_mm: float | None = None
@@ -177,6 +189,7 @@ class Orthographic2D:
 
     @property
     def free_parameters(self) -> dict:
+        """``{"pelvis_offset": offset_dispersion_mm}``: name -> prior and dispersion sd (mm)."""
         return {"pelvis_offset": self.offset_dispersion_mm}
 
     def log_prior(self, position):
@@ -185,6 +198,7 @@ class Orthographic2D:
         return -0.5 * ((position["pelvis_offset"] / sd) ** 2 + LOG_2PI) - np.log(sd)
 
     def sample_prior(self, rng_key) -> dict:
+        """One draw of the pelvis offset from N(0, ``offset_dispersion_mm``²): ``{"pelvis_offset": ()}``."""
         return {"pelvis_offset": self.offset_dispersion_mm * jax.random.normal(rng_key, ())}
 
     def anchor(self, observation):
@@ -209,6 +223,8 @@ class Orthographic2D:
         return self.scale * jnp.stack([u, markers_mm[..., 1]], axis=-1)
 
     def log_likelihood(self, markers_mm, observation: Observation, position=None):
+        """The log-likelihood of ``observation`` given markers (15, 3) mm, rendered
+        with ``position``'s pelvis offset (without a position, where the markers put it)."""
         rendered = self.render(markers_mm, position, observation)
         return -0.5 * _masked_sum_of_squares(rendered, observation, self.truncate_mm) / self.sigma_mm**2
 
@@ -320,12 +336,14 @@ class GaussianFreeParameters:
     ``{name: sd}`` each have the prior N(0, sd²), independently."""
 
     def log_prior(self, position):
+        """Σ over the free parameters of log N(position[name]; 0, sd²)."""
         total = 0.0
         for name, sd in self.free_parameters.items():
             total = total - 0.5 * ((position[name] / sd) ** 2 + LOG_2PI) - np.log(sd)
         return total
 
     def sample_prior(self, rng_key) -> dict:
+        """One draw of every free parameter: ``{name: sd · N(0, 1)}``."""
         names = self.free_parameters
         keys = jax.random.split(rng_key, len(names))
         return {name: sd * jax.random.normal(k, ()) for k, (name, sd) in zip(keys, names.items())}
@@ -380,6 +398,8 @@ class Perspective(GaussianFreeParameters):
 
     @property
     def free_parameters(self) -> dict:
+        """``{root_x, root_y, root_z, heading}`` -> prior and dispersion sd
+        (``root_sd_mm``, ``height_sd_mm``, ``root_sd_mm`` mm; ``heading_sd`` radians)."""
         return {"root_x": self.root_sd_mm, "root_y": self.height_sd_mm, "root_z": self.root_sd_mm,
                 "heading": self.heading_sd}
 
@@ -463,6 +483,8 @@ class Perspective(GaussianFreeParameters):
         return jnp.where(front[..., None], uv, jnp.nan)
 
     def log_likelihood(self, markers_mm, observation: Observation, position=None):
+        """The log-likelihood of ``observation`` given zero-root markers (15, 3) mm placed
+        by ``position`` (without a position: taken as world points): a scalar."""
         world = markers_mm if position is None else self.world_markers(markers_mm, position, observation)
         uv, front = self._pixels(world)
         return pixel_log_likelihood(uv, front, observation, self.sigma_px, self.truncate_px)

@@ -125,6 +125,7 @@ def plot_latent_particles(path, model, particles: dict, weights, *, title: str):
 
 
 def ensure_dir(path) -> Path:
+    """Create directory ``path`` (and its parents) if missing; returns it as a :class:`~pathlib.Path`."""
     p = Path(path)
     p.mkdir(parents=True, exist_ok=True)
     return p

@@ -40,6 +40,7 @@ class PoseLayout:
 
     @property
     def dim(self) -> int:
+        """The pose vector's length (50 for the CMU skeleton)."""
         return len(self.channel_names)
 
     def to_channels(self, pose):

@@ -80,6 +80,7 @@ def _fraction(text: str) -> float:
 
 
 def configure_project(p: argparse.ArgumentParser) -> None:
+    """Add the ``project`` subcommand's options to ``p``."""
     p.add_argument("--asf", required=True, metavar="FILE", help="the skeleton the AMC was recorded on")
     p.add_argument("--amc", required=True, metavar="FILE", help="the motion")
     p.add_argument("--frames", type=frames_arg, metavar="START:STOP[:STEP]",
@@ -147,6 +148,9 @@ def project_motion(skeleton, motion, cam, format: str, *, noise_px: float = 0.0,
 
 
 def run_project(args: argparse.Namespace) -> int:
+    """The ``project`` subcommand: render the AMC's markers through the camera as
+    keypoints (with optional pixel noise and drops) and write them in ``--format``.
+    Returns the exit status; bad arguments are a ``UsageError``."""
     from .acclaim import parse_amc, parse_asf
     from .camera import load_camera
     from .keypoints import write_coco, write_h36m

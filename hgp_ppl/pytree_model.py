@@ -20,15 +20,21 @@ from .kinematics import markers
 
 
 class PyTreeModel:
+    """Base of the models registered as PyTrees (see the module docstring):
+    ``_LEAVES`` are the leaves, ``_STATIC`` the static structure, ``_HOST`` the
+    host-side record (None in a model rebuilt from its leaves)."""
+
     _LEAVES: tuple[str, ...] = ()
     _STATIC: tuple[str, ...] = ()
     _HOST: tuple[str, ...] = ()
 
     def tree_flatten(self):
+        """PyTree leaves (the ``_LEAVES`` attributes) and static data (the ``_STATIC`` ones)."""
         return tuple(getattr(self, k) for k in self._LEAVES), tuple(getattr(self, k) for k in self._STATIC)
 
     @classmethod
     def tree_unflatten(cls, static, leaves):
+        """Rebuild from :meth:`tree_flatten`'s output; the ``_HOST`` attributes are None."""
         self = object.__new__(cls)
         for k, v in zip(cls._LEAVES, leaves):
             setattr(self, k, v)
@@ -87,13 +93,16 @@ class ComponentTarget:
         self.model, self.activity = model, activity
 
     def tree_flatten(self):
+        """PyTree leaves ``(model, activity)``; no static data."""
         return (self.model, self.activity), None
 
     @classmethod
     def tree_unflatten(cls, _, children):
+        """Rebuild from :meth:`tree_flatten`'s output."""
         return cls(*children)
 
     def logdensity(self, position, observation):
+        """``log_prior + log_likelihood`` of ``position`` for ``observation``: a scalar."""
         return self.log_prior(position) + self.log_likelihood(position, observation)
 
 
@@ -104,15 +113,19 @@ class TreeComponentTarget(ComponentTarget):
     backed-off targets).  Subclasses only register themselves as PyTrees."""
 
     def sample_prior(self, rng_key) -> dict:
+        """One prior draw given the activity: ``model.sample(rng_key, activity)``."""
         return self.model.sample(rng_key, self.activity)
 
     def log_prior(self, position: dict):
+        """The log prior of ``position`` given the activity."""
         return self.model.log_prior_given(position, self.activity)
 
     def log_likelihood(self, position: dict, observation):
+        """The model's log-likelihood (independent of the activity)."""
         return self.model.log_likelihood(position, observation)
 
     def decode(self, position: dict):
+        """The model's decoding of ``position`` to a pose (50,) in degrees."""
         return self.model.decode(position)
 
 

@@ -33,6 +33,7 @@ class FitStats:
     converged: bool  # stopped by the tolerance before the iteration limit
 
     def to_json(self) -> dict:
+        """The stats as JSON: iterations, objective, fit and compile seconds, converged."""
         return {"iterations": int(self.iterations), "objective": float(self.objective),
                 "fit_seconds": float(self.fit_seconds), "compile_seconds": float(self.compile_seconds),
                 "converged": bool(self.converged)}
@@ -46,6 +47,12 @@ class FitConfig:
     # L-BFGS iterations.  GPmat's demWalkRun1 runs 1000; stopping at 300 generalises
     # better to novel walking poses (chosen on 07_walk_1 and 08_11, never on the
     # 35_01 test frames; see docs/reproduce-novel-pose.md).
+    """H-GPLVM training options: L-BFGS-B ``iterations`` and ``tolerance``, the
+    fixed noises and biases (``inner_noise``, ``inner_bias``), the leaves' initial
+    noise, the dynamics prior's kernel (``dynamics_noise``,
+    ``dynamics_inverse_width``, ``dynamics_variance``), the progress ``chunk``, and
+    the ``seed`` and ``init_jitter`` of the PCA initialisation."""
+
     iterations: int = 300
     inner_noise: float = 1e-3  # fixed white noise of inner nodes and roots (GPmat: 1e-6)
     inner_bias: float = 1e-6  # fixed, negligible
@@ -96,12 +103,20 @@ class TrainedHGPLVM:
 
 @dataclass(frozen=True)
 class GPDMConfig:
+    """GPDM baseline training options: L-BFGS ``iterations`` and the ``seed``."""
+
     iterations: int = 300  # L-BFGS iterations
     seed: int = 0
 
 
 @dataclass
 class TrainedGPDM:
+    """One activity's trained GPDM: its ``name``, the training ``frame_numbers``
+    and ``poses`` (N, P), the poses' normalisation ``mean`` and ``scale`` (P,),
+    the ``latents`` (N, q), the observation kernel's and the dynamics kernel's
+    log-parameters, the ``objective`` after each iteration, and the training
+    ``stats`` (set by training, not saved)."""
+
     name: str
     frame_numbers: np.ndarray
     poses: np.ndarray  # (N, P)

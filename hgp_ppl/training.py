@@ -222,6 +222,9 @@ def inner_kernel(p: RBFBiasParams, config: FitConfig, log=jnp.log) -> RBFBiasPar
 
 
 def dynamics_covariance(n: int, config: FitConfig):
+    """The roots' dynamics prior covariance (n, n) over an activity's n frames
+    (each root latent dimension): a periodic RBF over times spread evenly over
+    one period (GPmat's ``rbfperiodic``), plus ``config.dynamics_noise`` · I."""
     t = jnp.linspace(0.0, 2.0 * jnp.pi, n + 1)[:-1]
     # GPmat's rbfperiodic, σ² exp(−2γ sin²((t − t')/2)), is periodic_rbf with ℓ² = 1/γ.
     K = periodic_rbf(t, t, variance=config.dynamics_variance,

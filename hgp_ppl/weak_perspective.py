@@ -74,6 +74,8 @@ class WeakPerspective(GaussianFreeParameters):
 
     @property
     def free_parameters(self) -> dict:
+        """``{root_x, root_y, log_scale, heading}`` -> prior and dispersion sd
+        (``root_sd_mm`` mm twice, ``log_scale_sd``, ``heading_sd`` radians)."""
         return {"root_x": self.root_sd_mm, "root_y": self.root_sd_mm, "log_scale": self.log_scale_sd,
                 "heading": self.heading_sd}
 
@@ -113,11 +115,14 @@ class WeakPerspective(GaussianFreeParameters):
     offset = root_position
 
     def heading(self, position, observation):
+        """The hypothesis' heading (radians about +y): :func:`~hgp_ppl.observation.track_heading`."""
         return track_heading(position, observation)
 
     # -------------------------------------------------------- rendering
 
     def world_markers(self, markers_mm, position, observation):
+        """Zero-root markers (15, 3) mm turned by the heading and put at the root
+        position: world mm (15, 3)."""
         return place_markers(markers_mm, self.root_position(position, observation), self.heading(position, observation))
 
     def pixels(self, world, scale):
@@ -134,6 +139,8 @@ class WeakPerspective(GaussianFreeParameters):
         return self.pixels(self.world_markers(markers_mm, position, observation), self.scale(position, observation))
 
     def log_likelihood(self, markers_mm, observation, position=None):
+        """The log-likelihood of ``observation`` given zero-root markers (15, 3) mm
+        rendered with ``position``; a :class:`ValueError` without a position."""
         if position is None:
             raise ValueError("WeakPerspective.log_likelihood needs the position's root, scale and heading")
         uv = self.render(markers_mm, position, observation)

@@ -66,6 +66,17 @@ NOISE_SCHEDULES = ("cumulative", "layer")
 
 @dataclass(frozen=True)
 class APFConfig:
+    """The APF's options, checked when the config is built (ValueError saying what was expected).
+
+    ``num_particles``: N; ``num_layers``: R; ``survival_rate``: α_r, one value or
+    one per layer, in (0, 1]; ``sigma``: Σ = sigma · I, the dispersion variance in
+    every latent space; ``schedule``: the tree depth searched at each layer (None:
+    one level down per layer, :meth:`depths`); ``resampling``: a scheme of
+    :mod:`samplers.resampling`; ``noise``: ``"cumulative"`` or ``"layer"`` (how
+    Σ_r follows the survival rates, :meth:`noise_variances`); ``respect_missing``:
+    back off only below ``searchable`` nodes; ``crossover``: permute new child
+    latents across particles; ``bisection_steps``: halvings of the search for β."""
+
     num_particles: int = 100
     num_layers: int = 10
     survival_rate: float | tuple[float, ...] = 0.5  # α_r, one value or one per layer
@@ -107,6 +118,7 @@ class APFConfig:
         put("bisection_steps", _checks.integer("bisection_steps", self.bisection_steps, minimum=1))
 
     def survival_rates(self) -> np.ndarray:
+        """α_r for every layer: (R,) floats (one value broadcast to every layer)."""
         return np.broadcast_to(np.asarray(self.survival_rate, dtype=float), (self.num_layers,))
 
     def depths(self, num_levels: int) -> np.ndarray:
@@ -129,6 +141,12 @@ class APFConfig:
 
 
 class APFState(NamedTuple):
+    """The APF between layers.
+
+    ``particles``: the position PyTree with a leading particle axis N;
+    ``components``: (N,) int32, each particle's mixture component (activity);
+    ``layer``: int32, the layer about to be weighed; ``observation``: the frame's observation."""
+
     particles: dict  # position PyTree, leading axis N
     components: jax.Array  # (N,) int32: each particle's mixture component (activity)
     layer: jax.Array  # int32: the layer about to be weighed
@@ -136,6 +154,14 @@ class APFState(NamedTuple):
 
 
 class APFInfo(NamedTuple):
+    """One layer's diagnostics.
+
+    ``beta``: β_r, the exponent found by bisection; ``ess``: the ESS of w^β_r;
+    ``survival``: ESS / N; ``frontier``: (num_nodes,) bool, the nodes searched at
+    this layer; ``noise``: Σ_r, the dispersion variance applied after the layer;
+    ``no_finite_likelihood``: bool, no particle's likelihood was finite (the
+    weights fell back to equal)."""
+
     beta: jax.Array
     ess: jax.Array
     survival: jax.Array
@@ -175,6 +201,7 @@ def random_permutation(rng_key, n: int):
 
 
 def no_crossover(rng_key, latents):
+    """The crossover that does nothing: ``latents`` (N, q) as they are (``crossover=False``)."""
     return latents
 
 

@@ -74,10 +74,18 @@ ENTRY_POINT_GROUP = "hgp_ppl.samplers"
 class Target(Protocol):
     """What a generic sampler may ask of a model (see the module docstring)."""
 
-    def sample_prior(self, rng_key) -> Any: ...
-    def log_prior(self, position) -> jax.Array: ...
-    def log_likelihood(self, position, observation) -> jax.Array: ...
-    def decode(self, position) -> jax.Array: ...
+    def sample_prior(self, rng_key) -> Any:
+        """One draw from the prior: a position PyTree (must be traceable: ``vmap``, ``jit``)."""
+        ...
+    def log_prior(self, position) -> jax.Array:
+        """The log prior density of ``position``: a scalar."""
+        ...
+    def log_likelihood(self, position, observation) -> jax.Array:
+        """The log-likelihood of ``observation`` given ``position``: a scalar."""
+        ...
+    def decode(self, position) -> jax.Array:
+        """The pose vector (P,) that ``position`` describes: what is scored."""
+        ...
 
 
 @runtime_checkable
@@ -89,13 +97,35 @@ class Hierarchy(Protocol):
     free_parameters: dict  # position entries that are not nodes: name -> dispersion sd
     num_components: int
 
-    def parent(self, node: str) -> str | None: ...
-    def children(self, node: str) -> tuple[str, ...]: ...
-    def latent_dim(self, node: str) -> int: ...
-    def conditional(self, node: str, parent_latent, component) -> tuple[jax.Array, jax.Array]: ...
-    def walk(self, positions, components, visit, carry=None, *, batched: bool = False): ...
-    def sample_roots(self, rng_key, num: int, sd) -> tuple[jax.Array, jax.Array]: ...
-    def searchable(self, observation) -> dict: ...
+    def parent(self, node: str) -> str | None:
+        """The parent of ``node`` (``None`` for the root)."""
+        ...
+    def children(self, node: str) -> tuple[str, ...]:
+        """The children of ``node``, in a fixed order (``()`` for a leaf)."""
+        ...
+    def latent_dim(self, node: str) -> int:
+        """The dimension q of ``node``'s latent space (its value in a position is (q,))."""
+        ...
+    def conditional(self, node: str, parent_latent, component) -> tuple[jax.Array, jax.Array]:
+        """The Gaussian conditional of ``node`` given its parent's latent
+        ``parent_latent`` under mixture component ``component`` (may be traced):
+        ``(mean, var)``, each (q,): the mean and the per-dimension variance."""
+        ...
+    def walk(self, positions, components, visit, carry=None, *, batched: bool = False):
+        """One top-down traversal: for every node below the root, parents first,
+        ``positions[node], carry = visit(node, mean, var, positions, carry)`` with
+        ``mean, var`` the node's conditional given its parent's current value
+        (``batched``: every entry has a leading particle axis, ``components`` (N,));
+        returns ``(positions, carry)``."""
+        ...
+    def sample_roots(self, rng_key, num: int, sd) -> tuple[jax.Array, jax.Array]:
+        """``num`` root draws (``sd``: their dispersion, which an implementation may
+        ignore) and each draw's mixture component: ``(roots (num, ...), components (num,) int32)``."""
+        ...
+    def searchable(self, observation) -> dict:
+        """For each node, whether a search may descend below it for
+        ``observation``: ``{node: bool scalar}`` (False where its children move only missing markers)."""
+        ...
 
 
 def logdensity(target, position, observation):
@@ -104,6 +134,7 @@ def logdensity(target, position, observation):
 
 
 def num_components(target) -> int:
+    """How many mixture components ``target`` has: its ``num_components``, else 1."""
     return int(getattr(target, "num_components", 1))
 
 
@@ -247,6 +278,13 @@ jax.export.register_namedtuple_serialization(Result, serialized_name="samplers.b
 
 
 class Sampler(NamedTuple):
+    """A sampler bound to a model (what a factory ``make(model, **options)`` returns).
+
+    ``name``: the registered name; ``init(rng_key, observation) -> state``;
+    ``step(rng_key, state) -> (state, info)``; ``run(rng_key, observation) ->``
+    :class:`Result` for one frame; ``run_frames(rng_keys, observations) ->``
+    :class:`Result` with a leading frame axis on every field."""
+
     name: str
     init: Callable
     step: Callable
@@ -255,6 +293,7 @@ class Sampler(NamedTuple):
 
 
 def expected_pose(poses, weights):
+    """The weighted mean pose (P,) of ``poses`` (N, P) with normalised ``weights`` (N,)."""
     return jnp.sum(weights[:, None] * poses, axis=0)
 
 
@@ -276,6 +315,7 @@ def frame_keys(rng_keys, num_frames: int):
 
 
 def num_frames(observations) -> int:
+    """The number of frames in ``observations``: the leading axis of its first leaf."""
     return jax.tree.leaves(observations)[0].shape[0]
 
 

@@ -52,11 +52,13 @@ class Layout(NamedTuple):
 
     @classmethod
     def of(cls, position) -> Layout:
+        """The layout of ``position``'s PyTree structure and leaf shapes."""
         leaves, treedef = jax.tree.flatten(position)
         return cls(treedef, tuple(tuple(int(d) for d in jnp.shape(v)) for v in leaves))
 
     @property
     def size(self) -> int:
+        """D, the length of the flat vector: the total number of entries of every leaf."""
         return int(sum(np.prod(s, dtype=int) for s in self.shapes))
 
     def flatten(self, position):
@@ -155,6 +157,13 @@ def log_prob_fn(target, observation, *, chunk: int | None = None):
 
 
 class EmceeState(NamedTuple):
+    """The walkers of every ensemble between steps.
+
+    ``coords``: (W, D) float64, the flattened walkers (:class:`Layout`), grouped by
+    component; ``log_prob``: (W,) their log-densities; ``components``: (W,) int32,
+    each walker's mixture component; ``evaluations``: log-density rows evaluated so
+    far; ``observation``: the frame's observation."""
+
     coords: np.ndarray  # (W, D) float64, the walkers of every ensemble, grouped by component
     log_prob: np.ndarray  # (W,)
     components: np.ndarray  # (W,) int32
@@ -163,6 +172,13 @@ class EmceeState(NamedTuple):
 
 
 class EmceeInfo(NamedTuple):
+    """One emcee step's diagnostics.
+
+    ``acceptance``: the fraction of walkers whose proposal was accepted;
+    ``mean_logdensity``: the walkers' mean log-density after the step;
+    ``accepted``: (W,) bool; ``log_prob``: (W,) log-densities after the step;
+    ``chain``: the walkers after the step as a position PyTree (W, ...)."""
+
     acceptance: jax.Array  # fraction of walkers whose proposal was accepted this step
     mean_logdensity: jax.Array  # mean log-density of the walkers after the step
     accepted: jax.Array  # (W,) bool

@@ -121,6 +121,18 @@ def _blackjax():
 
 @dataclass(frozen=True)
 class MCMCConfig:
+    """The options of the NUTS and MALA samplers, checked when the config is
+    built (ValueError saying what was expected); ``None`` fills in the kind's default.
+
+    ``kind``: ``"nuts"`` or ``"mala"``; ``num_chains``: chains per component;
+    ``num_warmup``: adaptation steps per chain (not kept); ``num_samples``: draws
+    per chain after warm-up; ``activity``: one component's chains only (None:
+    every component); ``step_size``: the initial step size (NUTS 1.0, MALA 0.01);
+    ``target_acceptance``: what the warm-up adapts towards (NUTS 0.8, MALA 0.574);
+    ``max_num_doublings``: NUTS only (default 6), at most ``2**d - 1`` leapfrog
+    steps a step; ``budget``: at most this many log-density-and-gradient
+    evaluations per frame (None: no budget)."""
+
     kind: str = "nuts"  # "nuts" or "mala"
     num_chains: int = 4  # chains per component
     num_warmup: int = 100  # adaptation steps per chain (not kept)
@@ -164,6 +176,7 @@ class MCMCConfig:
         return 2 ** self.max_num_doublings - 1 if self.kind == "nuts" else 1
 
     def num_groups(self, num_components: int) -> int:
+        """How many components get chains: ``num_components``, or 1 with ``activity`` set."""
         return num_components if self.activity is None else 1
 
     def share(self, num_components: int) -> int | None:
@@ -188,6 +201,14 @@ class MCMCConfig:
 
 
 class MCMCState(NamedTuple):
+    """The K chains between steps.
+
+    ``position``: (K, D), every chain's flattened position (:class:`samplers.emcee.Layout`);
+    ``logdensity``: (K,); ``logdensity_grad``: (K, D); ``evaluations``: (K,) int32,
+    log-density-and-gradient evaluations so far; ``components``: (K,) int32;
+    ``step_size``: (K,), the step size a step uses; ``inverse_mass_matrix``: (K, D)
+    diagonal (NUTS; ones, unused, for MALA); ``observation``: the frame's observation."""
+
     position: jax.Array  # (K, D): every chain's position, flattened (emcee.Layout)
     logdensity: jax.Array  # (K,)
     logdensity_grad: jax.Array  # (K, D)
@@ -199,6 +220,16 @@ class MCMCState(NamedTuple):
 
 
 class MCMCInfo(NamedTuple):
+    """Per-step diagnostics over T steps (warm-up included) of K chains.
+
+    ``acceptance_rate``: (T, K), NUTS's mean acceptance over the trajectory or
+    MALA's α (NaN: not run); ``step_size``: (T, K), the step size used;
+    ``divergent``: (T, K) bool, NUTS divergence (MALA: False);
+    ``integration_steps``: (T, K) int32, the evaluations the step spent (MALA: 1;
+    0: not run); ``logdensity``: (T, K) after the step; ``active``: (T, K) bool,
+    the step ran (False: the budget stopped the chain); ``warmup``: (T,) bool, a
+    warm-up row (its draw is not kept)."""
+
     acceptance_rate: jax.Array  # (T, K): NUTS's mean acceptance over the trajectory; MALA's α (NaN: not run)
     step_size: jax.Array  # (T, K): the step size used
     divergent: jax.Array  # (T, K) bool: NUTS divergence (MALA: False)

@@ -86,6 +86,18 @@ def _blackjax():
 
 @dataclass(frozen=True)
 class SMCConfig:
+    """The options of adaptive tempered SMC, checked when the config is built
+    (ValueError saying what was expected; a budget smaller than one stage is a
+    :class:`samplers.base.BudgetError`).
+
+    ``num_particles``: N; ``num_mcmc_steps``: random-walk Metropolis steps per
+    stage; ``target_ess``: the fraction of N the next λ keeps as ESS;
+    ``activity``: one component's particles only (None: every component,
+    particles split evenly); ``step_scale``: the initial random-walk multiplier
+    (None: 2.38 / √D), then adapted; ``max_stages``: the most stages a run takes;
+    ``budget``: at most this many log-likelihood evaluations (caps the stages,
+    :meth:`stage_cap`); ``resampling``: a scheme of :mod:`samplers.resampling`."""
+
     num_particles: int = 200
     num_mcmc_steps: int = 5
     target_ess: float = 0.5
@@ -137,6 +149,14 @@ class SMCConfig:
 
 
 class SMCState(NamedTuple):
+    """The particles between stages.
+
+    ``particles``: ``{"position": position PyTree (N, ...), "component": (N,) int32}``;
+    ``weights``: (N,) normalised; ``tempering``: λ; ``log_evidence``: the running
+    estimate of log p(observation); ``stage``: int32, stages run so far;
+    ``step_scale``: the random-walk multiplier, adapted to the acceptance rate;
+    ``observation``: the frame's observation."""
+
     particles: dict  # {"position": position PyTree (N, ...), "component": (N,) int32}
     weights: jax.Array  # (N,) normalised
     tempering: jax.Array  # λ
@@ -147,6 +167,13 @@ class SMCState(NamedTuple):
 
 
 class SMCInfo(NamedTuple):
+    """One stage's diagnostics.
+
+    ``tempering``: λ after the stage; ``ess``: the ESS of the weights after the
+    stage; ``acceptance``: the mean random-walk acceptance rate; ``step_scale``: the
+    multiplier used; ``log_evidence``: the running log-evidence after the stage;
+    ``active``: bool, the stage ran (False: λ had reached 1)."""
+
     tempering: jax.Array  # λ after the stage
     ess: jax.Array  # ESS of the weights after the stage
     acceptance: jax.Array  # mean random-walk acceptance rate

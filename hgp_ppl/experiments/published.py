@@ -176,6 +176,9 @@ def published(root: str | Path = ROOT, results: dict | None = None) -> dict:
 
 
 def main(argv=None) -> int:
+    """The command line: print the results table of ``docs/results``, or with
+    ``--write`` put every generated table in its file, or with ``--check`` exit 1
+    if a file's table is stale.  Returns the exit status."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--root", default=str(ROOT), help="the repository (default: this checkout)")
     g = p.add_mutually_exclusive_group()

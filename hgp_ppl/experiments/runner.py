@@ -34,6 +34,7 @@ class StageTimes:
     seconds: dict = field(default_factory=dict)
 
     def add(self, name, start):
+        """Add the wall seconds since ``start`` (a :func:`time.perf_counter` value) to stage ``name``."""
         self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
 
 
