@@ -315,8 +315,8 @@ _place = jax.jit(place_markers)
 
 def _summaries(obs_model, em, particles, w, obs):
     """Per frame: the weighted mean root (F, 3), the circular weighted mean
-    heading (F,), the weighted mean scale (F,; 1 for a pinhole camera) and the
-    expected hypothesis' pixels (F, 15, 2)."""
+    heading (F,), the weighted mean scale (F,; 1 for a pinhole camera), the
+    expected hypothesis' pixels (F, 15, 2) and its world markers (F, 15, 3)."""
     free = {k: jnp.asarray(particles[k]) for k in obs_model.free_parameters}
     wj = jnp.asarray(w, em.dtype)
 
@@ -329,7 +329,7 @@ def _summaries(obs_model, em, particles, w, obs):
     scale = jnp.sum(wj * per_particle(obs_model.scale), 1)
     world = _place(jnp.asarray(em), root, heading)
     uv = jax.vmap(obs_model.pixels)(world, scale)
-    return tuple(np.asarray(x, np.float64) for x in (root, heading, scale, uv))
+    return tuple(np.asarray(x, np.float64) for x in (root, heading, scale, uv, world))
 
 
 def _truth_rows(truth, frames):
@@ -382,7 +382,6 @@ def estimate_keypoints(model, keypoints, camera=None, *, sampler: str = "apf", p
     if not isinstance(prepared, KeypointPlan):
         raise DataError("estimate_keypoints: prepared must be a KeypointPlan (prepare_keypoints)")
     bound, s = prepared.first
-    obs_model = bound.observation_model
     if refine_cfg.method != "none":
         from .refine import hgplvm_of
 
@@ -395,12 +394,13 @@ def estimate_keypoints(model, keypoints, camera=None, *, sampler: str = "apf", p
     _warn_unweighed(s.name, keypoints.frames, res)
     evaluations = int(np.sum(res.logdensity_evaluations))
     cfg = prepared.track
+    passes = cfg.passes if prepared.tracked is not None else 0
+    t = np.asarray(keypoints.frames, np.float64)
     search_obs = obs
-    for k in range(cfg.passes if prepared.tracked is not None else 0):
+    for k in range(passes):
         w = _normalised(res.weights)
         em = np.asarray(bound.markers_batch(res.expected_pose))
-        root, heading, scale, _ = _summaries(bound.observation_model, em, res.particles, w, search_obs)
-        t = np.asarray(keypoints.frames, np.float64)
+        root, heading, scale, _, _ = _summaries(bound.observation_model, em, res.particles, w, search_obs)
         search_obs = jax.vmap(anchored)(obs, jnp.asarray(robust_line(t, root, cfg.window), dtype),
                                         jnp.asarray(robust_heading_line(t, heading, cfg.window), dtype),
                                         jnp.asarray(robust_line(t, scale, cfg.window), dtype))
@@ -419,9 +419,7 @@ def estimate_keypoints(model, keypoints, camera=None, *, sampler: str = "apf", p
         seconds += rs
     w = _normalised(res.weights)
     em = np.asarray(bound.markers_batch(res.expected_pose))
-    root, heading, _, uv = _summaries(obs_model, em, res.particles, w, search_obs)
-    positions = np.asarray(_place(jnp.asarray(em), jnp.asarray(root, em.dtype), jnp.asarray(heading, em.dtype)),
-                           np.float64)
+    root, heading, _, uv, positions = _summaries(obs_model, em, res.particles, w, search_obs)
     diff = np.linalg.norm(np.where(mask[..., None], uv - np.nan_to_num(np.asarray(keypoints.points)), 0.0), axis=-1)
     reprojection = np.where(mask, diff, 0.0).sum(1) / mask.sum(1)
     out = KeypointEstimate(
@@ -430,7 +428,7 @@ def estimate_keypoints(model, keypoints, camera=None, *, sampler: str = "apf", p
         weights=w, particles={k: np.asarray(v) for k, v in res.particles.items()}, reprojection_px=reprojection,
         logdensity_evaluations=evaluations, seconds=seconds, compile_seconds=compile_seconds,
         refine=refine_cfg.method, observation_model=obs_model, model=bound, projected_px=uv,
-        tracked_passes=cfg.passes if prepared.tracked is not None else 0,
+        tracked_passes=passes,
         observed_px=np.where(mask[..., None], np.asarray(keypoints.points, np.float64), np.nan), observed_mask=mask)
     if truth is not None:
         from .metrics import mpjpe_mm, pa_mpjpe_mm, three_errors_mm
