@@ -199,7 +199,7 @@ class BackedOff:
 
     def training_latents(self, node: str):
         """The training latents (T, q) of a non-root node: its kernel density's centres."""
-        return self.model.posteriors[node].X
+        return self.model.node_latents[node]
 
     # ------------------------------------------------------------ the density
 

@@ -117,6 +117,17 @@ frames_arg = _typed("parse_frames")
 #: ``TRIAL[:START:STOP[:STEP]]`` -> ``(trial, range | None)`` (docs/skeletons.md).
 trial_spec_arg = _typed("parse_trial_spec")
 
+
+
+def training_spec_arg(text: str):
+    """argparse type of ``--train``: ``TRIAL[:START:STOP[:STEP]][:periodic|:rbf]``
+    -> ``((trial, range | None), dynamics)``."""
+    from .data import parse_training_spec
+
+    head, dynamics = parse_training_spec(text)
+    return trial_spec_arg(head), dynamics
+
+
 SEED_MAX = 2**32 - 1
 
 

@@ -555,6 +555,22 @@ def parse_trial_spec(spec: str) -> tuple[str, range | None]:
     return trial, (parse_frames(rest, what=f"trial spec {spec!r}") if rest else None)
 
 
+#: The roots' dynamics priors a training spec may name: a periodic RBF over one
+#: cycle, or an RBF over a one-off motion (:func:`hgp_ppl.training.dynamics_covariance`).
+DYNAMICS = ("periodic", "rbf")
+
+
+def parse_training_spec(spec: str) -> tuple[str, str]:
+    """``"49_18:1:600:4:rbf"`` -> ``("49_18:1:600:4", "rbf")``: a training trial
+    spec, ``TRIAL[:START:STOP[:STEP]][:periodic|:rbf]``, and its root's dynamics
+    prior (``"periodic"`` when the spec names none)."""
+    if isinstance(spec, str):
+        head, _, last = spec.rpartition(":")
+        if head and last in DYNAMICS:
+            return head, last
+    return spec, "periodic"
+
+
 def splice(base: Trial, donor: Trial, bones, *, name: str | None = None) -> Trial:
     """A composite trial: ``base`` with the channels of ``bones`` replaced, frame
     by frame, by those of ``donor`` (cycled when ``donor`` is shorter).

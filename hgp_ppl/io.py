@@ -21,7 +21,10 @@ Loading trusts nothing in the file:
   :data:`LOG_PARAM_RANGE`, scales within :data:`SCALE_RANGE`; shapes must agree
   with the tree, the activities and the skeleton's pose vector; leaf channels
   must be the pose channels of the leaf's bones; activity rows must be
-  contiguous and cover the training frames.
+  contiguous and cover the training frames; each activity's dynamics prior is
+  one the trainer knows; a sparse node's inducing inputs (``inducing/NODE``)
+  are there exactly for the nodes the configuration makes sparse, with the
+  configured count.
 
 Any failure raises :class:`~hgp_ppl.errors.ParseError` naming the file and
 what was expected.  Saving checks the same (a model with a NaN is refused,
@@ -47,7 +50,8 @@ from .errors import DataError, ParseError
 from .files import atomic_write, dumps_json
 from .hierarchy import NodeSpec, TreeSpec
 from .kernels import RBFBiasParams
-from .state import Activity, FitConfig, TrainedHGPLVM
+from .sparse import APPROXIMATIONS
+from .state import DYNAMICS, Activity, FitConfig, TrainedHGPLVM
 
 FORMAT = "hgp-ppl-model"
 VERSION = 1
@@ -437,6 +441,10 @@ def check_trained(tr: TrainedHGPLVM, skeleton: Skeleton) -> None:
         frames = _int_array(act.frame_numbers, f"frame_numbers/{a}")
         if frames.shape != (n_a,):
             raise Bad(f"frame_numbers/{a} has {frames.shape[0]} entries, expected {n_a} (activity {act.name})")
+        if act.dynamics not in DYNAMICS:
+            raise Bad(f"activity {a} ({act.name}) has dynamics {act.dynamics!r}, expected one of "
+                      f"{', '.join(DYNAMICS)}")
+    _check_inducing(tr, names, N)
     owners = [c.split(".")[0] for c in layout.channel_names]
     taken = np.zeros(P, bool)
     for leaf in tree.leaves:
@@ -460,6 +468,42 @@ def check_trained(tr: TrainedHGPLVM, skeleton: Skeleton) -> None:
         k = len(ch)
         _real_array(tr.leaf_mean[leaf], f"leaf_mean/{leaf}", (k,))
         _real_array(tr.leaf_scale[leaf], f"leaf_scale/{leaf}", (k,), *SCALE_RANGE)
+
+
+def inducing_sizes(tree: TreeSpec, config: FitConfig, frames: int) -> dict[str, int]:
+    """The sparse non-root nodes of a model and their inducing-input counts, as the configuration makes them."""
+    return {n: m for n in tree.names if n != tree.root and (m := config.inducing_for(n, frames))}
+
+
+def root_inducing_sizes(tree: TreeSpec, config: FitConfig, activity_frames) -> dict[int, int]:
+    """The activities whose root is sparse, and their roots' inducing-input counts."""
+    return {a: m for a, n in enumerate(activity_frames) if (m := config.inducing_for(tree.root, n))}
+
+
+def _check_inducing(tr: TrainedHGPLVM, names, N: int) -> None:
+    cfg = tr.config
+    if cfg.approximation not in APPROXIMATIONS:
+        raise Bad(f"config.approximation is {cfg.approximation!r}, expected one of {', '.join(APPROXIMATIONS)}")
+    for node, _ in cfg.inducing_per_node:
+        if node not in tr.tree.names:
+            raise Bad(f"config.inducing_per_node names {node!r}, which is not a node of the tree")
+    sizes = inducing_sizes(tr.tree, cfg, N)
+    extra = sorted(set(tr.inducing) - set(sizes))
+    if extra:
+        raise Bad(f"inducing inputs for {', '.join(extra)}, which the configuration makes full GPs")
+    for n, m in sizes.items():
+        if n not in tr.inducing:
+            raise Bad(f"no inducing inputs for sparse node {n!r} ({m} configured)")
+        q = tr.tree.node(n).latent_dim
+        _real_array(tr.inducing[n], f"inducing/{n}", (m, q), what=f" ({m} inducing inputs, latent_dim {q})")
+    roots = root_inducing_sizes(tr.tree, cfg, [len(x) for x in tr.root_latents])
+    if sorted(tr.root_inducing) != sorted(roots):
+        raise Bad(f"inducing inputs for the roots of activities {sorted(tr.root_inducing)}, expected "
+                  f"{sorted(roots)} (the roots the configuration makes sparse)")
+    q = tr.tree.node(tr.tree.root).latent_dim
+    for a, m in roots.items():
+        _real_array(tr.root_inducing[a], f"root_inducing/{a}", (m, q), what=f" ({m} inducing inputs of "
+                    f"activity {tr.activities[a].name}'s root, latent_dim {q})")
 
 
 # ---------------------------------------------------------------- saving
@@ -491,11 +535,16 @@ def save_model(path: str | os.PathLike, trained: TrainedHGPLVM, skeleton: Skelet
         arrays[f"leaf_scale/{leaf}"] = trained.leaf_scale[leaf]
     for a, act in enumerate(trained.activities):
         arrays[f"frame_numbers/{a}"] = np.asarray(act.frame_numbers, dtype=np.int64)
+    for n, z in trained.inducing.items():
+        arrays[f"inducing/{n}"] = np.asarray(z, dtype=np.float64)
+    for a, z in trained.root_inducing.items():
+        arrays[f"root_inducing/{a}"] = np.asarray(z, dtype=np.float64)
     meta = {
         "format": FORMAT,
         "version": VERSION,
         "tree": trained.tree.to_json(),
-        "activities": [{"name": a.name, "rows": [int(r) for r in a.rows]} for a in trained.activities],
+        "activities": [{"name": a.name, "rows": [int(r) for r in a.rows], "dynamics": a.dynamics}
+                       for a in trained.activities],
         "config": dataclasses.asdict(trained.config),
         "converged": bool(trained.converged),
         "skeleton": skeleton_to_json(skeleton),
@@ -535,7 +584,7 @@ def _tree(items) -> TreeSpec:
         raise Bad(f"bad tree in meta.json ({err})") from None
 
 
-def _activities(items) -> list[tuple[str, tuple[int, int]]]:
+def _activities(items) -> list[tuple[str, tuple[int, int], str]]:
     if not isinstance(items, list) or not 1 <= len(items) <= MAX_ACTIVITIES:
         raise Bad(f"activities is {_short(items)}, expected a list of 1 to {MAX_ACTIVITIES}")
     out, start = [], 0
@@ -549,7 +598,10 @@ def _activities(items) -> list[tuple[str, tuple[int, int]]]:
         if lo != start or hi <= lo:
             raise Bad(f"{w}.rows is [{lo}, {hi}], expected [{start}, STOP] with STOP > {start}: activities' "
                       "rows are contiguous, non-empty and start at 0")
-        out.append((name, (lo, hi)))
+        dynamics = json_field(d, "dynamics", str, w) if "dynamics" in d else "periodic"  # older files: cycles
+        if dynamics not in DYNAMICS:
+            raise Bad(f"{w}.dynamics is {_short(dynamics)}, expected one of {', '.join(DYNAMICS)}")
+        out.append((name, (lo, hi), dynamics))
         start = hi
     return out
 
@@ -558,11 +610,32 @@ def _config(d) -> FitConfig:
     if not isinstance(d, dict):
         raise Bad(f"config is {_short(d)}, expected an object")
     types = {f.name: f.type for f in dataclasses.fields(FitConfig)}
+    d = dict(d)
     for key, value in d.items():
         if key not in types:
             raise Bad(f"config has unknown field {key!r} (expected some of {', '.join(types)})")
-        json_value(value, int if types[key] in ("int", int) else float, f"config.{key}")
+        if key == "inducing_per_node":
+            d[key] = _inducing_per_node(value)
+        elif types[key] in ("str", str):
+            json_value(value, str, f"config.{key}")
+        else:
+            json_value(value, int if types[key] in ("int", int) else float, f"config.{key}")
     return FitConfig(**d)
+
+
+def _inducing_per_node(value) -> tuple[tuple[str, int], ...]:
+    if not isinstance(value, list) or len(value) > MAX_NODES:
+        raise Bad(f"config.inducing_per_node is {_short(value)}, expected a list of [NODE, M] pairs")
+    out = []
+    for k, item in enumerate(value):
+        w = f"config.inducing_per_node[{k}]"
+        if not isinstance(item, list) or len(item) != 2:
+            raise Bad(f"{w} is {_short(item)}, expected [NODE, M]")
+        node, m = json_value(item[0], str, w), json_value(item[1], int, w)
+        if m < 0:
+            raise Bad(f"{w} gives {node!r} {m} inducing inputs, expected 0 (a full GP) or more")
+        out.append((node, m))
+    return tuple(out)
 
 
 def load_model(path: str | os.PathLike) -> tuple[TrainedHGPLVM, Skeleton, dict]:
@@ -588,8 +661,8 @@ def load_model(path: str | os.PathLike) -> tuple[TrainedHGPLVM, Skeleton, dict]:
         non_root = [n for n in tree.names if n != tree.root]
         q_root = tree.node(tree.root).latent_dim
         poses = z.array("poses", (N, P), "float")
-        activities = [Activity(name, z.array(f"frame_numbers/{a}", (hi - lo,), "int"), (lo, hi))
-                      for a, (name, (lo, hi)) in enumerate(acts)]
+        activities = [Activity(name, z.array(f"frame_numbers/{a}", (hi - lo,), "int"), (lo, hi), dynamics)
+                      for a, (name, (lo, hi), dynamics) in enumerate(acts)]
         channels = {leaf: z.array(f"leaf_channels/{leaf}", (None,), "int") for leaf in tree.leaves}
         trained = TrainedHGPLVM(
             tree=tree,
@@ -600,10 +673,14 @@ def load_model(path: str | os.PathLike) -> tuple[TrainedHGPLVM, Skeleton, dict]:
             leaf_scale={leaf: z.array(f"leaf_scale/{leaf}", ch.shape, "float") for leaf, ch in channels.items()},
             latents={n: z.array(f"latents/{n}", (N, tree.node(n).latent_dim), "float") for n in non_root},
             root_latents=[z.array(f"root_latents/{a}", (hi - lo, q_root), "float")
-                          for a, (_, (lo, hi)) in enumerate(acts)],
+                          for a, (_, (lo, hi), _) in enumerate(acts)],
             kernels={n: RBFBiasParams(*z.array(f"kernels/{n}", (4,), "float")) for n in non_root},
             root_kernels=[RBFBiasParams(*z.array(f"root_kernels/{a}", (4,), "float")) for a in range(len(acts))],
             config=config,
+            inducing={n: z.array(f"inducing/{n}", (m, tree.node(n).latent_dim), "float")
+                      for n, m in inducing_sizes(tree, config, N).items()},
+            root_inducing={a: z.array(f"root_inducing/{a}", (m, q_root), "float") for a, m in
+                           root_inducing_sizes(tree, config, [hi - lo for _, (lo, hi), _ in acts]).items()},
             objective=z.array("objective", (None,), "float"),
             converged=converged,
         )

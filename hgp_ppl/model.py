@@ -32,18 +32,21 @@ PyTree: a model rebuilt from its leaves (inside ``jit``) has none.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .acclaim import Skeleton
 from .arrays import to_device
-from .gp import Posterior, posterior, predict, predict_mean, stack_posteriors
+from .gp import PAD, Posterior, posterior, predict, predict_mean, stack_posteriors
 from .kernels import RBFBiasParams
 from .kinematics import MARKER_NAMES, build_markers
 from .observation import Markers3D, Observation
 from .pose import markers_moved_by, pose_layout
 from .pytree_model import PyTreeModel, TreeComponentTarget
+from .sparse import sparse_posterior
 from .state import TrainedHGPLVM
 
 LOG_2PI = float(np.log(2 * np.pi))
@@ -59,7 +62,8 @@ def _params(k) -> RBFBiasParams:
 
 def node_posteriors(tr: TrainedHGPLVM) -> tuple[dict, Posterior]:
     """Every non-root node's GP posterior, and the roots' posteriors stacked
-    (one per activity, padded to the longest), in float64."""
+    (one per activity, padded to the longest), in float64.  A sparse node's
+    posterior is over its inducing inputs (:func:`hgp_ppl.sparse.sparse_posterior`)."""
     tree, nodes = tr.tree, {}
     for name in tree.names:
         if name == tree.root:
@@ -79,12 +83,20 @@ def node_posteriors(tr: TrainedHGPLVM) -> tuple[dict, Posterior]:
         Y, X = Yroot[lo:hi], tr.root_latents[a]
         mu = Y.mean(0)
         roots.append((_params(tr.root_kernels[a]), X, Y - mu, mu, np.ones(Y.shape[1])))
-    return _posteriors(nodes, roots)
+    inducing = {n: np.asarray(z) for n, z in tr.inducing.items()}
+    inducing.update({f"root/{a}": np.asarray(z) for a, z in tr.root_inducing.items()})
+    return _posteriors(nodes, {f"root/{a}": r for a, r in enumerate(roots)}, inducing, tr.config.approximation)
 
 
-@jax.jit  # every node in one compiled call: per node, each call was traced, lowered and looked up
-def _posteriors(nodes: dict, roots: list):
-    return {n: posterior(*args) for n, args in nodes.items()}, stack_posteriors([posterior(*a) for a in roots])
+@functools.partial(jax.jit, static_argnums=3)  # every node in one compiled call: per node, each call was traced,
+def _posteriors(nodes: dict, roots: dict, inducing: dict, approximation: str):  # lowered and looked up
+    def post(n, params, X, Y, mean, scale):
+        if n in inducing:
+            return sparse_posterior(params, inducing[n], X, Y, mean, scale, approximation)
+        return posterior(params, X, Y, mean, scale)
+
+    return ({n: post(n, *args) for n, args in nodes.items()},
+            stack_posteriors([post(f"root/{a}", *roots[f"root/{a}"]) for a in range(len(roots))]))
 
 
 @jax.tree_util.register_pytree_node_class
@@ -92,9 +104,9 @@ class HGPLVM(PyTreeModel):
     """A trained H-GPLVM bound to a skeleton and an observation model."""
 
     _LEAVES = ("posteriors", "root_posterior", "root_mask", "root_count", "root_latents_all",
-               "root_activity_all", "kinematics", "observation_model", "root_bandwidth")
+               "root_activity_all", "root_kde", "node_latents", "kinematics", "observation_model", "root_bandwidth")
     _STATIC = ("tree", "leaf_channels", "slices", "node_markers", "kinematic_index", "num_kinematic_channels",
-               "pose_dim")
+               "pose_dim", "root_sizes")
     _HOST = ("_trained", "_skeleton", "_layout")
 
     def __init__(self, trained: TrainedHGPLVM, skeleton: Skeleton, *, observation_model=None,
@@ -109,10 +121,20 @@ class HGPLVM(PyTreeModel):
         cast = lambda t: to_device(jax.tree.map(np.asarray, t))
         self.posteriors = {n: cast(p) for n, p in posts.items()}
         self.root_posterior = cast(root_post)
+        # Every non-root node's training latents (N, q): the kernel densities of
+        # back-off and refinement sit on them.  For a full GP they are its
+        # posterior's inputs; a sparse node's posterior holds its inducing inputs.
+        self.node_latents = {n: self.posteriors[n].X if n not in trained.inducing
+                             else to_device(np.asarray(trained.latents[n])) for n in self.posteriors}
         n_max = max(len(x) for x in trained.root_latents)
         dtype = self.root_posterior.X.dtype
+        # The roots' kernel densities sit on their training latents, padded to the longest activity
+        # (a full root's posterior inputs; a sparse root's posterior holds its inducing inputs).
+        self.root_kde = to_device(np.stack([np.pad(x, ((0, n_max - len(x)), (0, 0)), constant_values=PAD)
+                                            for x in trained.root_latents]), dtype)
         self.root_mask = to_device(np.stack([np.arange(n_max) < len(x) for x in trained.root_latents]), dtype)
         self.root_count = to_device(np.asarray([len(x) for x in trained.root_latents]), dtype)
+        self.root_sizes = tuple(len(x) for x in trained.root_latents)
         xs = trained.root_latents
         self.root_latents_all = to_device(np.concatenate(xs))
         self.root_activity_all = to_device(np.concatenate([np.full(len(x), a) for a, x in enumerate(xs)]),
@@ -271,24 +293,40 @@ class HGPLVM(PyTreeModel):
 
     def log_root_prior(self, latent, activity):
         """Kernel density over the activity's training root latents."""
-        X, mask, n = self.root_posterior.X[activity], self.root_mask[activity], self.root_count[activity]
+        X, mask, n = self.root_kde[activity], self.root_mask[activity], self.root_count[activity]
         h2 = self.root_bandwidth**2
         q = X.shape[-1]
         lp = -0.5 * jnp.sum((latent - X) ** 2, -1) / h2 - 0.5 * q * (LOG_2PI + jnp.log(h2))
         return jax.scipy.special.logsumexp(jnp.where(mask > 0, lp, -jnp.inf)) - jnp.log(n)
 
     def sample_roots(self, rng_key, num: int, sd):
-        """``num`` root latents picked uniformly from every activity's training
-        root latents, plus N(0, sd² I), and their activities (num,)."""
+        """``num`` draws from the root prior: an activity uniformly (each
+        activity is one equally weighted mixture component, whatever its
+        length), one of its training root latents uniformly, plus N(0, sd² I).
+        Returns the latents (num, q) and their activities (num,).  The count of
+        particles per activity is therefore multinomial with equal probabilities.
+
+        When every activity has the same number of frames this is one uniform
+        pick among all training root latents, and it is drawn that way (the
+        random stream, and the published results, of equal-length models stay
+        what they were)."""
         k_pick, k_noise = jax.random.split(rng_key)
         X = self.root_latents_all
-        i = jax.random.randint(k_pick, (num,), 0, X.shape[0])
+        if len(set(self.root_sizes)) == 1:
+            i = jax.random.randint(k_pick, (num,), 0, X.shape[0])
+        else:
+            k_act, k_frame = jax.random.split(k_pick)
+            a = jax.random.randint(k_act, (num,), 0, len(self.root_sizes))
+            sizes = jnp.asarray(self.root_sizes, jnp.int32)
+            offsets = jnp.asarray(np.concatenate([[0], np.cumsum(self.root_sizes)[:-1]]), jnp.int32)
+            frame = jnp.minimum((jax.random.uniform(k_frame, (num,)) * sizes[a]).astype(jnp.int32), sizes[a] - 1)
+            i = offsets[a] + frame
         return X[i] + sd * jax.random.normal(k_noise, (num, X.shape[1])), self.root_activity_all[i]
 
     def _sample_root(self, rng_key, activity):
         """One draw from the activity's root prior (the kernel density)."""
         k1, k2 = jax.random.split(rng_key)
-        X, n = self.root_posterior.X[activity], self.root_count[activity]
+        X, n = self.root_kde[activity], self.root_count[activity]
         i = jax.random.randint(k1, (), 0, n.astype(jnp.int32))
         return X[i] + self.root_bandwidth * jax.random.normal(k2, X.shape[-1:])
 

@@ -218,7 +218,7 @@ def latent_logdensity(model, leaves: dict, free: dict, observation, *, bandwidth
     hg = hgplvm_of(model)
     h = _bandwidth(model, bandwidth)
     pose = hg.decode(leaves)
-    kde = sum(kernel_density_logpdf(leaves[leaf], hg.posteriors[leaf].X, h) for leaf, _ in hg.leaf_channels)
+    kde = sum(kernel_density_logpdf(leaves[leaf], hg.node_latents[leaf], h) for leaf, _ in hg.leaf_channels)
     return log_likelihood(hg, pose, free, observation) + kde + hg.observation_model.log_prior(free)
 
 
@@ -230,7 +230,7 @@ def pose_logdensity(model, pose, leaves: dict, free: dict, observation, *, laten
     total = log_likelihood(hg, pose, free, observation) + _gauss(pose, mean, var)
     if latent_prior:
         h = _bandwidth(model, bandwidth)
-        total = total + sum(kernel_density_logpdf(leaves[leaf], hg.posteriors[leaf].X, h)
+        total = total + sum(kernel_density_logpdf(leaves[leaf], hg.node_latents[leaf], h)
                             for leaf, _ in hg.leaf_channels)
     return total + hg.observation_model.log_prior(free)
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .data import DYNAMICS  # noqa: F401  (re-exported: the trainer and model files check against it)
 from .hierarchy import TreeSpec
 from .kernels import RBFBiasParams
 
@@ -51,7 +52,15 @@ class FitConfig:
     fixed noises and biases (``inner_noise``, ``inner_bias``), the leaves' initial
     noise, the dynamics prior's kernel (``dynamics_noise``,
     ``dynamics_inverse_width``, ``dynamics_variance``), the progress ``chunk``, and
-    the ``seed`` and ``init_jitter`` of the PCA initialisation."""
+    the ``seed`` and ``init_jitter`` of the PCA initialisation.
+
+    Sparse nodes (:mod:`hgp_ppl.sparse`): ``inducing`` inducing inputs for every
+    node (0: full GPs, the default; the root's count applies to each
+    activity's root), ``inducing_per_node`` overrides it node by node
+    (``(("left_arm", 60), ("root", 0))``: 0 is a full GP), and
+    ``approximation`` names the sparse likelihood (``"vfe"``, the default;
+    ``"fitc"`` or ``"dtc"``).  A node with at least as many inducing inputs as
+    training frames is a full GP."""
 
     iterations: int = 300
     inner_noise: float = 1e-3  # fixed white noise of inner nodes and roots (GPmat: 1e-6)
@@ -64,15 +73,25 @@ class FitConfig:
     chunk: int = 25  # iterations between progress-bar postfix updates and callbacks
     seed: int = 0
     init_jitter: float = 1e-4  # seeded perturbation of the PCA initialisation (breaks ties)
+    inducing: int = 0  # inducing inputs per node (each root too); 0: full GPs
+    inducing_per_node: tuple[tuple[str, int], ...] = ()  # (node, M) overrides of ``inducing``
+    approximation: str = "vfe"  # the sparse nodes' likelihood: vfe, fitc or dtc
+
+    def inducing_for(self, node: str, frames: int) -> int:
+        """How many inducing inputs ``node`` gets with ``frames`` training frames: 0 for a full GP."""
+        m = dict(self.inducing_per_node).get(node, self.inducing)
+        return 0 if m <= 0 or m >= frames else int(m)
 
 
 @dataclass
 class Activity:
-    """One training activity: its name, AMC frame numbers and rows in the stacked data."""
+    """One training activity: its name, AMC frame numbers, rows in the stacked
+    data, and its root's dynamics prior (:data:`DYNAMICS`)."""
 
     name: str
     frame_numbers: np.ndarray
     rows: tuple[int, int]  # [start, stop) in the stacked training frames
+    dynamics: str = "periodic"  # the root's dynamics prior: "periodic" (a cycle) or "rbf" (a one-off motion)
 
 
 @dataclass
@@ -92,6 +111,10 @@ class TrainedHGPLVM:
     kernels: dict[str, RBFBiasParams]
     root_kernels: list[RBFBiasParams]
     config: FitConfig
+    # Sparse nodes only (``config.inducing_for``): node -> inducing inputs (M, q),
+    # and activity -> its root's inducing inputs.
+    inducing: dict[str, np.ndarray] = field(default_factory=dict)
+    root_inducing: dict[int, np.ndarray] = field(default_factory=dict)
     # The objective (negative log posterior) at the start, then after each iteration.
     objective: np.ndarray = field(default_factory=lambda: np.zeros(0))
     converged: bool = False

@@ -11,7 +11,11 @@ paper is silent:
 - one root per activity, modelling only that activity's rows of its
   children's latents, with a fixed periodic dynamics prior over the cycle's
   phase ``t = 2π i / N`` (RBF-periodic, variance 1, inverse width 1, plus
-  white ``dynamics_noise``);
+  white ``dynamics_noise``), or, for a one-off motion (``dynamics="rbf"``),
+  the same RBF without the wrap-around over ``t = 2π i / (N − 1)``;
+- optionally sparse nodes (``FitConfig.inducing``; :mod:`hgp_ppl.sparse`):
+  inducing inputs initialised on evenly spaced rows of the PCA latents and
+  optimised with everything else;
 - PCA initialisation: every latent space is the first ``q`` principal
   components of its outputs, scaled to unit variance (GPmat's ``ppcaEmbed``);
 - then all latents and kernel parameters are optimised jointly with L-BFGS
@@ -33,13 +37,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .data import Trial
+from .data import Trial, parse_training_spec
 from .errors import DataError
 from .gp import LOG_2PI, gram
 from .hierarchy import TreeSpec, cmu_tree
 from .kernels import RBFBiasParams, periodic_rbf
 from .optimise import minimise
-from .state import Activity, FitConfig, TrainedHGPLVM
+from .sparse import APPROXIMATIONS, initial_inducing, sparse_log_likelihood
+from .state import DYNAMICS, Activity, FitConfig, TrainedHGPLVM
 
 # ---------------------------------------------------------------- PCA
 
@@ -102,10 +107,14 @@ def fit(
     *,
     tree: TreeSpec | None = None,
     config: FitConfig | None = None,
+    dynamics=None,
     progress: bool = True,
     callback=None,
 ) -> TrainedHGPLVM:
     """Train an H-GPLVM with one root per trial (activity) in ``trials``.
+
+    ``dynamics``: each root's dynamics prior, one of :data:`~hgp_ppl.state.DYNAMICS`
+    per trial (default ``"periodic"`` for all: every activity a cycle).
 
     All trials must be rendered on the same skeleton.  ``callback(iteration,
     objective)`` is called every ``config.chunk`` iterations, and after the
@@ -123,17 +132,30 @@ def fit(
     for t in trials[1:]:
         if t.layout.channel_names != names:
             raise DataError(f"fit: trial {t.name} has a different pose layout from {trials[0].name}")
+    dynamics = ["periodic"] * len(trials) if dynamics is None else list(dynamics)
+    if len(dynamics) != len(trials):
+        raise DataError(f"fit: {len(dynamics)} dynamics priors for {len(trials)} trials; expected one each")
+    for t, kind in zip(trials, dynamics):
+        if kind not in DYNAMICS:
+            raise DataError(f"fit: trial {t.name}: unknown dynamics prior {kind!r}; expected one of "
+                            f"{', '.join(DYNAMICS)}")
+    _check_sparse_config(config, tree)
     poses = np.concatenate([t.poses for t in trials], axis=0).astype(np.float64)
     activities, start = [], 0
-    for t in trials:
+    for t, kind in zip(trials, dynamics):
         if len(t) < 3:
             raise DataError(f"fit: trial {t.name} has {len(t)} frames; need at least 3")
-        activities.append(Activity(t.name, np.asarray(t.frame_numbers), (start, start + len(t))))
+        activities.append(Activity(t.name, np.asarray(t.frame_numbers), (start, start + len(t)), kind))
         start += len(t)
     channels, means, scales, leaf_Y = _leaf_data(tree, names, poses)
     q_of = {n.name: n.latent_dim for n in tree.nodes}
     rng = np.random.default_rng(config.seed)
     latents, roots = _initial_latents(tree, leaf_Y, [a.rows for a in activities], q_of, rng, config.init_jitter)
+    inducing = {n: initial_inducing(latents[n], m) for n in tree.names
+                if n != tree.root and (m := config.inducing_for(n, poses.shape[0]))}
+    # A root is sparse when its activity has more frames than the root's inducing count.
+    root_inducing = {str(a): initial_inducing(x, m) for a, x in enumerate(roots)
+                     if (m := config.inducing_for(tree.root, len(x)))}
 
     # Leaves learn all four kernel parameters; inner nodes and roots only the
     # RBF's: their bias and noise come from the config (``inner_kernel``).  Those
@@ -146,8 +168,9 @@ def fit(
     root_kernels = [inner for _ in activities]
 
     with jax.enable_x64(True):
-        result, (latents, roots, kernels, root_kernels) = _optimise(
-            tree, config, activities, leaf_Y, latents, roots, kernels, root_kernels, progress, callback
+        result, (latents, roots, kernels, root_kernels, inducing, root_inducing) = _optimise(
+            tree, config, activities, leaf_Y, (latents, roots, kernels, root_kernels, inducing, root_inducing),
+            progress, callback
         )
     return TrainedHGPLVM(
         tree=tree,
@@ -161,19 +184,40 @@ def fit(
         kernels=kernels,
         root_kernels=root_kernels,
         config=config,
+        inducing=inducing,
+        root_inducing={int(a): z for a, z in root_inducing.items()},
         objective=result.history,
         converged=result.stats.converged,
         stats=result.stats,
     )
 
 
+def _check_sparse_config(config: FitConfig, tree: TreeSpec) -> None:
+    if config.approximation not in APPROXIMATIONS:
+        raise DataError(f"fit: unknown sparse approximation {config.approximation!r}; expected one of "
+                        f"{', '.join(APPROXIMATIONS)}")
+    if isinstance(config.inducing, bool) or not isinstance(config.inducing, (int, np.integer)) or config.inducing < 0:
+        raise DataError(f"fit: inducing must be a whole number >= 0 (0: full GPs), got {config.inducing!r}")
+    for item in config.inducing_per_node:
+        if not (isinstance(item, tuple) and len(item) == 2):
+            raise DataError(f"fit: inducing_per_node holds {item!r}; expected (node, M) pairs")
+        node, m = item
+        if node not in tree.names:
+            raise DataError(f"fit: inducing_per_node names {node!r}, which is not a node of the tree "
+                            f"(nodes: {', '.join(tree.names)})")
+        if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0:
+            raise DataError(f"fit: inducing_per_node gives {node!r} {m!r} inducing inputs; expected a whole "
+                            "number >= 0 (0: a full GP)")
+
+
 def load_training_trials(specs, *, skeleton="35", data_dir=None) -> list[Trial]:
-    """One :class:`Trial` per ``TRIAL:START:STOP:STEP`` spec, on ``skeleton``."""
+    """One :class:`Trial` per ``TRIAL:START:STOP:STEP`` spec, on ``skeleton``; a
+    ``:periodic``/``:rbf`` suffix (:func:`parse_training_spec`) is allowed and ignored."""
     from .data import load_trial, parse_trial_spec
 
     trials = []
     for spec in specs:
-        name, frames = parse_trial_spec(spec)
+        name, frames = parse_trial_spec(parse_training_spec(spec)[0])
         trials.append(load_trial(name, frames, skeleton=skeleton, data_dir=data_dir))
     return trials
 
@@ -221,10 +265,21 @@ def inner_kernel(p: RBFBiasParams, config: FitConfig, log=jnp.log) -> RBFBiasPar
     return RBFBiasParams(p.log_variance, p.log_inverse_width, log(config.inner_bias), log(config.inner_noise))
 
 
-def dynamics_covariance(n: int, config: FitConfig):
+def dynamics_covariance(n: int, config: FitConfig, kind: str = "periodic"):
     """The roots' dynamics prior covariance (n, n) over an activity's n frames
-    (each root latent dimension): a periodic RBF over times spread evenly over
-    one period (GPmat's ``rbfperiodic``), plus ``config.dynamics_noise`` · I."""
+    (each root latent dimension), plus ``config.dynamics_noise`` · I.
+
+    ``"periodic"``: a periodic RBF over times spread evenly over one period
+    (GPmat's ``rbfperiodic``), so the last frame leads back to the first.
+    ``"rbf"``: an RBF ``σ² exp(−γ/2 (t − t')²)`` over ``t`` from 0 to 2π, first
+    and last frame included, for a motion that does not repeat; near the
+    diagonal it is the periodic kernel (sin x ≈ x), so the two priors are
+    equally smooth from frame to frame."""
+    if kind == "rbf":
+        t = jnp.linspace(0.0, 2.0 * jnp.pi, n)
+        d = t[:, None] - t[None, :]
+        K = config.dynamics_variance * jnp.exp(-0.5 * config.dynamics_inverse_width * d**2)
+        return K + config.dynamics_noise * jnp.eye(n)
     t = jnp.linspace(0.0, 2.0 * jnp.pi, n + 1)[:-1]
     # GPmat's rbfperiodic, σ² exp(−2γ sin²((t − t')/2)), is periodic_rbf with ℓ² = 1/γ.
     K = periodic_rbf(t, t, variance=config.dynamics_variance,
@@ -235,12 +290,16 @@ def dynamics_covariance(n: int, config: FitConfig):
 def negative_log_posterior(params, *, tree: TreeSpec, config: FitConfig, activities, leaf_Y, dyn_chol):
     """The MAP objective: −[Σ_nodes log p(outputs | latents) + Σ_roots log p_dyn(X_root)].
 
-    ``params`` is ``(latents, root_latents, kernels, root_kernels)``, every
-    kernel an :class:`RBFBiasParams`; for inner nodes and roots only the RBF
-    part counts, their bias and noise are the config's fixed values
-    (:func:`inner_kernel`), so their gradient is exactly 0.
+    ``params`` is ``(latents, root_latents, kernels, root_kernels, inducing,
+    root_inducing)``, every kernel an :class:`RBFBiasParams`; for inner nodes
+    and roots only the RBF part counts, their bias and noise are the config's
+    fixed values (:func:`inner_kernel`), so their gradient is exactly 0.  A node
+    in ``inducing`` (node -> Z (M, q)), or a root in ``root_inducing`` (``str(a)``
+    -> Z), is sparse (:mod:`hgp_ppl.sparse`, ``config.approximation``); the two
+    may be left out (full GPs).
     """
-    latents, roots, kernels, root_kernels = params
+    latents, roots, kernels, root_kernels, *rest = params
+    inducing, root_inducing = (list(rest) + [{}, {}])[:2]
     total = 0.0
     for name in tree.names:
         if name == tree.root:
@@ -250,13 +309,19 @@ def negative_log_posterior(params, *, tree: TreeSpec, config: FitConfig, activit
         else:
             Y = jnp.concatenate([latents[c] for c in tree.children(name)], axis=1)
             Y, p = Y - Y.mean(0), inner_kernel(kernels[name], config)
-        total = total + gp_log_marginal_likelihood(p, latents[name], Y)
+        if name in inducing:
+            total = total + sparse_log_likelihood(p, inducing[name], latents[name], Y, config.approximation)
+        else:
+            total = total + gp_log_marginal_likelihood(p, latents[name], Y)
     Yroot = jnp.concatenate([latents[c] for c in tree.children(tree.root)], axis=1)
     for a, act in enumerate(activities):
         lo, hi = act.rows
         Y = Yroot[lo:hi] - Yroot[lo:hi].mean(0)
-        X = roots[a]
-        total = total + gp_log_marginal_likelihood(inner_kernel(root_kernels[a], config), X, Y)
+        X, p = roots[a], inner_kernel(root_kernels[a], config)
+        if str(a) in root_inducing:
+            total = total + sparse_log_likelihood(p, root_inducing[str(a)], X, Y, config.approximation)
+        else:
+            total = total + gp_log_marginal_likelihood(p, X, Y)
         L = dyn_chol[a]
         alpha = jax.scipy.linalg.cho_solve((L, True), X)
         total = total - 0.5 * jnp.sum(X * alpha) - X.shape[1] * jnp.sum(jnp.log(jnp.diag(L)))
@@ -280,19 +345,25 @@ def _flatten(params):
     return flat, unravel
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))  # one compilation, not one per operation
-def _dynamics_cholesky(sizes: tuple[int, ...], variance: float, inverse_width: float, noise: float):
-    """Cholesky factors of the roots' dynamics prior covariances, one per activity size."""
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))  # one compilation, not one per operation
+def _dynamics_cholesky(sizes: tuple[int, ...], variance: float, inverse_width: float, noise: float,
+                       kinds: tuple[str, ...] | None = None):
+    """Cholesky factors of the roots' dynamics prior covariances, one per activity (size and kind)."""
     config = FitConfig(dynamics_variance=variance, dynamics_inverse_width=inverse_width, dynamics_noise=noise)
-    return [jnp.linalg.cholesky(dynamics_covariance(n, config)) for n in sizes]
+    kinds = kinds or ("periodic",) * len(sizes)
+    return [jnp.linalg.cholesky(dynamics_covariance(n, config, k)) for n, k in zip(sizes, kinds)]
 
 
-def _optimise(tree, config, activities, leaf_Y, latents, roots, kernels, root_kernels, progress, callback):
+def _optimise(tree, config, activities, leaf_Y, params, progress, callback):
     """L-BFGS (:func:`~hgp_ppl.optimise.minimise`, compiled whole) on the float64 objective."""
     leaf_Y = {k: np.asarray(v, dtype=np.float64) for k, v in leaf_Y.items()}
+    kinds = tuple(a.dynamics for a in activities)
     dyn_chol = _dynamics_cholesky(tuple(a.rows[1] - a.rows[0] for a in activities), config.dynamics_variance,
-                                  config.dynamics_inverse_width, config.dynamics_noise)
-    flat0, unravel = _flatten((latents, roots, kernels, root_kernels))
+                                  config.dynamics_inverse_width, config.dynamics_noise,
+                                  None if set(kinds) == {"periodic"} else kinds)
+    # With no sparse node, ``inducing`` is an empty dict: no entries in the
+    # vector, which stays what it was before sparse nodes existed.
+    flat0, unravel = _flatten(params)
 
     # The data travel as arguments of the compiled loop, not as constants folded into it.
     def value_and_grad(flat, leaf_Y, dyn_chol):
@@ -308,12 +379,12 @@ def _optimise(tree, config, activities, leaf_Y, latents, roots, kernels, root_ke
         # Fits of the same tree, activity sizes and objective settings (training
         # seeds, say) share one compilation; seed, iteration count and initial
         # values do not enter the compiled objective.
-        cache_key=("H-GPLVM", tree, tuple(a.rows for a in activities),
+        cache_key=("H-GPLVM", tree, tuple((a.rows, a.dynamics) for a in activities),
                    dataclasses.replace(config, seed=0, iterations=0, init_jitter=0.0, leaf_noise_init=0.0)),
     )
-    latents, roots, kernels, root_kernels = jax.tree.map(np.array, unravel(result.x))  # copies, not views
+    latents, roots, kernels, root_kernels, inducing, root_inducing = jax.tree.map(np.array, unravel(result.x))
     # Saved kernels are full RBFBiasParams, the inner ones with their fixed bias and noise.
     kernels = {n: RBFBiasParams(*k) if tree.is_leaf(n) else inner_kernel(k, config, _log)
                for n, k in kernels.items()}
     root_kernels = [inner_kernel(k, config, _log) for k in root_kernels]
-    return result, (latents, list(roots), kernels, root_kernels)
+    return result, (latents, list(roots), kernels, root_kernels, inducing, root_inducing)

@@ -3,8 +3,8 @@
 One frame, N particles, R annealing layers:
 
 1. Initial particles: root latents from the hierarchy's ``sample_roots``
-   (for the H-GPLVM: training root latents of every activity, picked
-   uniformly, each particle keeping its activity) perturbed with N(0, Σ);
+   (for the H-GPLVM: an activity uniformly, then one of its training root
+   latents uniformly, each particle keeping its activity) perturbed with N(0, Σ);
    free parameters (the 2D pelvis offset) from N(0, sd²).
 2. Layer r weighs each particle by the observation likelihood of the pose it
    describes: the latents of the nodes being searched (the *frontier*) are

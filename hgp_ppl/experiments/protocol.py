@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..data import cache_dir, parse_trial_spec
+from ..data import cache_dir, parse_trial_spec, parse_training_spec
 from ..errors import DataError, ParseError
 from ..kinematics import MARKER_NAMES
 from .runner import StageTimes
@@ -122,7 +122,7 @@ def trial_spec(spec) -> TrialSpec:
 
 #: The modules whose source determines a trained model; optional ones may be absent.
 TRAINING_MODULES = ("hgp_ppl.training", "hgp_ppl.gpdm", "hgp_ppl.gp", "hgp_ppl.kernels",
-                    "hgp_ppl.optimise", "hgp_ppl.state")
+                    "hgp_ppl.optimise", "hgp_ppl.state", "hgp_ppl.sparse")
 
 
 def protocol_with_test(base: Protocol, test, *, seeds: int, particles: int, layers: int,
@@ -213,7 +213,8 @@ def trained_models(protocol: Protocol, *, data_dir=None, progress=True, use_cach
             return TrainedModels(hg, GPDMModel(gpdms, skeleton), trials, True,
                                  {"hgplvm": middle - start, "gpdm": end - middle})
     start = time.perf_counter()
-    hg = HGPLVM(fit(trials, config=fit_config, progress=progress), trials[0].skeleton)
+    dynamics = [parse_training_spec(spec)[1] for spec in protocol.train]
+    hg = HGPLVM(fit(trials, config=fit_config, dynamics=dynamics, progress=progress), trials[0].skeleton)
     seconds = {"hgplvm": time.perf_counter() - start}
     times.add("train H-GPLVM", start)
     start = time.perf_counter()
