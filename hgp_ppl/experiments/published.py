@@ -80,7 +80,7 @@ def results_table(results: dict) -> str:
         f"{_pm(om['hgplvm_apf_flat']['parts'][arm], 'expected_error_mm')} (full back-off) | pictures only |"),
     ]
     machines = {json.dumps(r.get("machine"), sort_keys=True) for r in results.values()}
-    where = _where(next(iter(results.values()))) if len(machines) == 1 else "several machines (see the JSON files)"
+    where = machine_text(next(iter(results.values()))) if len(machines) == 1 else "several machines (see the JSON files)"
     first = next(iter(nm.values()))
     k = len(first.get("training_seeds", [0]))
     sd_training = max(r[f"{e}_sd_training"] for res in (novel, combined) for r in res["methods"].values()
@@ -96,7 +96,8 @@ def results_table(results: dict) -> str:
     return text
 
 
-def _where(result: dict) -> str:
+def machine_text(result: dict) -> str:
+    """The machine a result file records, in words (its cores, CPU, system, Python, JAX and devices)."""
     m = result.get("machine") or {}
     if not m:
         return "an unrecorded machine"
@@ -146,7 +147,7 @@ def page_block(name: str, result: dict) -> str:
             value = "; ".join(f"{labels.get(key, key)} " + (" / ".join(f"{x:.1f}" for x in v)
                               if isinstance(v, list) else f"{v:.1f}") for key, v in value.items())
         lines += ["", f"{label[0].upper() + label[1:]}: {value}."]
-    lines += ["", (f"Measured on {_where(result)}; printed from `docs/results/reproduce_{name}.json` by "
+    lines += ["", (f"Measured on {machine_text(result)}; printed from `docs/results/reproduce_{name}.json` by "
               f"`python -m hgp_ppl.experiments.published`.")]
     return "\n".join(lines)
 
