@@ -145,7 +145,8 @@ def novel_pose_plots(plots_dir, hg, test_trial, runs) -> list[str]:
     particles = {k: v[i] for k, v in r.particles.items()}
     p = out / "latent_particles.png"
     plots.plot_latent_particles(p, hg, particles, r.weights[i],
-                                title=f"H-GPLVM latent spaces: training cycles and the final particles of frame {frames[i]}")
+                                title=f"H-GPLVM latent spaces: training cycles and the final APF particles of frame "
+                                      f"{frames[i]} (first seed)")
     written.append(str(p))
     return written
 
@@ -160,7 +161,9 @@ def monocular_plots(plots_dir, stem, skeleton, layout, trial, runs) -> list[str]
     picks = _picks(len(frames))
     first = {m: rs[0] for m, rs in runs.items()}
     p1 = out / f"{stem}_2d_overlay.png"
-    plots.plot_2d_overlay(p1, skeleton, layout, frames[picks], first, picks)
+    plots.plot_2d_overlay(p1, skeleton, layout, frames[picks], first, picks,
+                          title=f"{trial.name}: the 2D observation and each method's expected pose, "
+                          "projected (first seed)")
     p2 = out / f"{stem}_3d_second_view.png"
     rows = {"truth": np.asarray(trial.poses)[picks]}
     rows.update({m: r.expected_pose[picks] for m, r in first.items()})
