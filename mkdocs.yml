@@ -97,11 +97,14 @@ nav:
   - Getting started:
       - Skeletons, poses and markers: skeletons.md
       - The H-GPLVM and its generative API: model.md
+      - The command line: command-line.md
+      - Sparse nodes and many activities: sparse-gp.md
       - Architecture: architecture.md
   - Reproducing the paper:
       - §5.1 Novel poses from 3D mocap: reproduce-novel-pose.md
       - §5.2 Walking whilst waving, in 2D: combined-pose.md
       - §5.3 Occluded right arm, in 2D: occlusion.md
+      - §6 Basis activities: basis-activities.md
   - Inference and samplers:
       - Annealed particle filter with back-off: samplers/apf.md
       - emcee: samplers/emcee.md

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import functools
 import os
+import re
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -43,6 +44,7 @@ from .cli_util import (
     resolve_skeleton,
     run_guarded,
     seed_arg,
+    training_spec_arg,
     trial_spec_arg,
     use_compilation_cache,
 )
@@ -59,9 +61,16 @@ if TYPE_CHECKING:
 #: so that ``--help`` needs no JAX (a test checks the two agree).
 DEFAULT_ITERATIONS = 300
 
+#: The 15 markers (hgp_ppl.kinematics.MARKER_NAMES, which imports JAX: written out here so that
+#: --help answers at once; a test checks the two agree).
+MARKERS = ("pelvis", "lhip", "rhip", "lknee", "rknee", "lfoot", "rfoot", "neck", "head", "lshoulder", "rshoulder",
+           "lelbow", "relbow", "lwrist", "rwrist")
+MISSING_HELP = ("markers to leave out of every frame's observation, comma-separated, from: " + ", ".join(MARKERS)
+                + " (default: none)")
+
 #: ``hgp-ppl reproduce`` choices: the keys of :data:`hgp_ppl.experiments.EXPERIMENTS`,
 #: written out so that ``--help`` imports no experiment (a test checks the two agree).
-REPRODUCE_EXPERIMENTS = ("novel-pose", "combined-pose", "occlusion")
+REPRODUCE_EXPERIMENTS = ("novel-pose", "combined-pose", "occlusion", "basis-activities")
 
 #: ``--refine`` choices: :data:`hgp_ppl.refine.METHODS`, written out for the same reason.
 REFINE_METHODS = ("none", "latent", "pose", "pose-apf")
@@ -118,7 +127,7 @@ def configure_markers(p: argparse.ArgumentParser) -> None:
         help="json: {markers, frames, positions_mm, skeleton}; csv: one row per frame and marker, "
         "columns frame,marker,x_mm,y_mm,z_mm (default json)",
     )
-    p.add_argument("--out", metavar="FILE", help="write here instead of stdout")
+    p.add_argument("--out", metavar="FILE", help="write here instead of stdout (default: stdout)")
     add_data_dir(p)
 
 
@@ -158,9 +167,11 @@ def run_markers(args: argparse.Namespace) -> int:
 
 
 def configure_train(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--train", action="append", required=True, type=trial_spec_arg,
-                   metavar="TRIAL:START:STOP:STEP",
-                   help="one training activity (one root each); repeat for several")
+    p.add_argument("--train", action="append", required=True, type=training_spec_arg,
+                   metavar="TRIAL:START:STOP:STEP[:periodic|:rbf]",
+                   help="one training activity (one root each); repeat for several.  The suffix names the "
+                   "root's dynamics prior: periodic for a cycle such as a walk (the default), rbf for a "
+                   "one-off motion such as a wave")
     p.add_argument("--skeleton", default="35", metavar="ASF|SUBJECT",
                    help="render every trial on this skeleton (default 35, as the paper)")
     p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.npz, no pickle)")
@@ -168,11 +179,40 @@ def configure_train(p: argparse.ArgumentParser) -> None:
                    help=f"L-BFGS iterations (default {DEFAULT_ITERATIONS})")
     p.add_argument("--seed", type=seed_arg, default=0,
                    help="seed of the initialisation jitter, 0 to 2^32-1 (default 0)")
+    p.add_argument("--inducing", action="append", type=inducing_arg, metavar="M|NODE=M",
+                   help="sparse GP nodes: M inducing inputs for every node (M; each activity's root too, "
+                   "when it has more than M frames), or for one node (NODE=M, 0 for a full GP); repeatable, "
+                   "the per-node ones override (default: full GPs)")
+    p.add_argument("--approximation", choices=("vfe", "fitc", "dtc"), default="vfe",
+                   help="the sparse nodes' likelihood: vfe (Titsias' bound, the default), fitc or dtc "
+                   "(see the sparse-nodes page of the docs)")
     p.add_argument("--json", metavar="FILE",
                    help="write how the fit went here: {iterations, objective, fit_seconds, compile_seconds, "
-                   "converged}")
+                   "converged} (default: not written)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_data_dir(p)
+
+
+def inducing_arg(text: str) -> tuple[str | None, int]:
+    """argparse type of ``--inducing``: ``"40"`` -> ``(None, 40)``, ``"head=0"`` -> ``("head", 0)``."""
+    node, sep, count = text.rpartition("=")
+    try:
+        m = int(count)
+    except ValueError:
+        m = -1
+    if m < 0 or (sep and not node):
+        raise argparse.ArgumentTypeError(f"expected M or NODE=M with M a whole number >= 0, got {text!r}")
+    return (node if sep else None), m
+
+
+def fit_config_from_args(args: argparse.Namespace):
+    """The :class:`~hgp_ppl.state.FitConfig` of ``hgp-ppl train``'s options."""
+    from .training import FitConfig
+
+    whole = [m for node, m in args.inducing or () if node is None]
+    per_node = tuple((node, m) for node, m in args.inducing or () if node is not None)
+    return FitConfig(iterations=args.iterations, seed=args.seed, inducing=whole[-1] if whole else 0,
+                     inducing_per_node=per_node, approximation=args.approximation)
 
 
 def fit_stats_json(trained, seconds: float) -> dict:
@@ -192,34 +232,42 @@ def run_train(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .experiments.protocol import trial_spec
+    from .hierarchy import cmu_tree
     from .model import HGPLVM
-    from .training import FitConfig, fit
+    from .training import fit
 
     prog = f"{PROG} train"
     if args.iterations < 1:
         raise UsageError("--iterations must be at least 1", prog=prog)
     if not is_stdout(args.json) and _same_path(args.json, args.out):
         raise UsageError("--json and --out name the same file", prog=prog)
+    config = fit_config_from_args(args)
+    names = cmu_tree().names
+    for node, _ in config.inducing_per_node:
+        if node not in names:
+            raise UsageError(f"--inducing {node}=...: no such node (nodes: {', '.join(names)})", prog=prog)
     check_cli_output(args.out, "--out", args.skeleton, make_parents=False)  # before any work
     check_cli_output(args.json, "--json", args.skeleton)
     skeleton = resolve_skeleton(args.skeleton, data_dir=args.data_dir)
-    trials = [load_trial_spec(spec, skeleton=skeleton, data_dir=args.data_dir) for spec in args.train]
+    trials = [load_trial_spec(spec, skeleton=skeleton, data_dir=args.data_dir) for spec, _ in args.train]
     inputs = [skeleton.path, *(p for t in trials for p in (t.motion.path, t.source_skeleton.path))]
     check_cli_output(args.out, "--out", *inputs, make_parents=False)  # nor any input file it read
     check_cli_output(args.json, "--json", *inputs)
     start = time.perf_counter()
-    trained = fit(trials, config=FitConfig(iterations=args.iterations, seed=args.seed),
-                  progress=not args.quiet)
+    trained = fit(trials, config=config, dynamics=[d for _, d in args.train], progress=not args.quiet)
     stats = fit_stats_json(trained, time.perf_counter() - start)
     model = HGPLVM(trained, skeleton)
     err = np.asarray(model.reconstruction_error_mm())
-    specs = [trial_spec(spec).text for spec in args.train]
+    specs = [trial_spec(spec).text + ("" if d == "periodic" else f":{d}") for spec, d in args.train]
     model.save(args.out, extra={"train": specs})
     if args.json is not None:
         text = dumps_json(stats, args.json)  # strict JSON, like every --json
         with output_stream(args.json) as fh:
             fh.write(text)
     print(f"trained on {', '.join(specs)} ({trained.poses.shape[0]} frames, {len(trials)} roots)")
+    if trained.inducing:
+        sizes = ", ".join(f"{n} {len(z)}" for n, z in trained.inducing.items())
+        print(f"sparse nodes ({config.approximation}, inducing inputs): {sizes}")
     print(f"final objective: {trained.objective[-1]:.6g} after {len(trained.objective) - 1} iterations"
           f"{' (converged)' if trained.converged else ''}")
     print(f"training reconstruction error: {err.mean():.2f} mm mean, {err.max():.2f} mm max")
@@ -237,40 +285,46 @@ def _same_path(a, b) -> bool:
 def configure_estimate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, metavar="MODEL", help="a model file from 'hgp-ppl train'")
     p.add_argument("--test", type=trial_spec_arg, metavar="TRIAL:START:STOP:STEP",
-                   help="the mocap frames to estimate, each independently (or --keypoints)")
+                   help="the mocap frames to estimate, each independently (no default: give --test or --keypoints)")
     p.add_argument("--keypoints", metavar="FILE",
                    help="estimate from a 2D keypoint file instead of --test (COCO results JSON, or Human3.6M-17 "
-                   ".npy/.npz; see --keypoint-format and --camera); the root position and heading are unknown")
+                   ".npy/.npz; see --keypoint-format and --camera); the root position and heading are unknown (default: none, use --test)")
     p.add_argument("--keypoint-format", choices=("coco17", "h36m17"), default="coco17",
                    help="the --keypoints file's format (default coco17)")
     p.add_argument("--camera", metavar="CAM.json",
                    help="with --keypoints: the pinhole camera JSON (fx, fy, cx, cy in px; R, t world to camera, mm); "
                    "without it a weak-perspective camera whose scale is estimated (the output is then in the "
-                   "image's frame: x right, y up, mm, the pelvis at depth 0)")
+                   "image's frame: x right, y up, mm, the pelvis at depth 0; default: no camera)")
     p.add_argument("--track-passes", type=int, default=1, metavar="K",
                    help="with --keypoints: tracked passes after the first, each centring every frame's root and "
                    "heading priors on the running median of the last pass over ±5 frames (default 1; "
                    "0: every frame on its own); each pass spends the budget again")
     p.add_argument("--animation", metavar="OUT.gif",
                    help="with --keypoints: write an animated GIF of the keypoints with the projected estimate "
-                   "over them, and a side view")
+                   "over them, and a side view (default: none)")
     p.add_argument("--truth", type=trial_spec_arg, metavar="TRIAL:START:STOP:STEP",
-                   help="with --keypoints: the mocap frames the keypoints show, for MPJPE and PA-MPJPE (mm)")
-    p.add_argument("--bvh", metavar="FILE", help="with --keypoints: write the estimated motion as BVH (mm) here")
+                   help="with --keypoints: the mocap frames the keypoints show, for MPJPE and PA-MPJPE (mm; default: none, no 3D errors)")
+    p.add_argument("--bvh", metavar="FILE", help="with --keypoints: write the estimated motion as BVH (mm) here (default: not written)")
     p.add_argument("--fps", type=float, default=30.0,
                    help="with --bvh: frames per second of the keypoint frames (default 30)")
     p.add_argument("--skeleton", metavar="ASF|SUBJECT",
                    help="render the test trial on this skeleton instead: an .asf path or a CMU subject id "
                    "(default: the model's own, saved in the model file)")
-    p.add_argument("--sampler", default="apf", help="a registered sampler: apf (default), emcee, smc, ...")
+    p.add_argument("--sampler", default="apf",
+                   help="a registered sampler (default apf; 'hgp-ppl samplers' lists them and their options)")
+    p.add_argument("--budget", type=int, metavar="EVALS",
+                   help="log-density evaluations per frame, for any sampler: each translates it into its own "
+                   "options and the split is printed (the APF: EVALS/10 particles × 10 layers); default 1000, "
+                   "the APF's 100 × 10")
     p.add_argument("--particles", type=int, metavar="N",
-                   help="APF particles (default 100); other samplers spend the same budget of "
-                   "particles × layers log-density evaluations per frame their own way")
-    p.add_argument("--layers", type=int, metavar="R", help="APF annealing layers (default 10); see --particles")
+                   help="APF only: particles (default 100).  Other samplers read particles × layers as a budget; "
+                   "prefer --budget")
+    p.add_argument("--layers", type=int, metavar="R",
+                   help="APF only: annealing layers (default 10; with --budget, the budget is split over R layers)")
     p.add_argument("--seed", type=seed_arg, default=0, help="random seed, 0 to 2^32-1 (default 0)")
     p.add_argument("--observation", choices=("3d", "2d"), default="3d",
                    help="3d markers, or their orthographic (z, y) image (default 3d)")
-    p.add_argument("--missing", default="", metavar="MARKER,...", help="markers to leave out of the observation")
+    p.add_argument("--missing", default="", metavar="MARKER,...", help=MISSING_HELP)
     p.add_argument("--backed-off", type=int, default=0, metavar="DEPTH",
                    help="run the sampler on the model with every edge into this tree depth cut, each node there "
                    "given a kernel-density prior over its training latents, so any sampler can recombine body "
@@ -279,7 +333,7 @@ def configure_estimate(p: argparse.ArgumentParser) -> None:
                    help="after the search, refine the best particles: 'latent' optimises the leaf latents, "
                    "'pose' the 50-D pose under the leaf GPs' predictive, 'pose-apf' a final annealed "
                    "dispersion and resampling in pose space (default none); its evaluations are counted")
-    p.add_argument("--json", metavar="FILE", help="write the result as JSON here")
+    p.add_argument("--json", metavar="FILE", help="write the result as JSON here (default: not written)")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no per-frame table")
     add_data_dir(p)
 
@@ -305,10 +359,13 @@ def run_estimate(args: argparse.Namespace) -> int:
         raise UsageError("--particles must be at least 2 and --layers at least 1", prog=prog)
     if args.sampler not in base.available():
         raise UsageError(f"unknown sampler {args.sampler!r}; available: {', '.join(base.available())}", prog=prog)
-    budget_given = args.particles is not None or args.layers is not None
+    if args.budget is not None and (args.budget < 20 or args.particles is not None):
+        raise UsageError("--budget must be at least 20 evaluations per frame, and goes without --particles",
+                         prog=prog)
+    budget_given = args.particles is not None or args.layers is not None or args.budget is not None
     if budget_given and getattr(base.get(args.sampler), "budget_options", None) is None:
-        raise UsageError(f"sampler {args.sampler!r} does not say how to spend --particles/--layers (its factory "
-                         "has no budget_options); run it without them", prog=prog)
+        raise UsageError(f"sampler {args.sampler!r} does not say how to spend --budget/--particles/--layers (its "
+                         "factory has no budget_options); run it without them", prog=prog)
     if args.keypoints is not None:
         return _estimate_keypoints(args, prog)
     if args.test is None:
@@ -325,15 +382,18 @@ def run_estimate(args: argparse.Namespace) -> int:
     model = _backed_off(model, args.backed_off, prog)
     trial = load_trial_spec(args.test, skeleton=skeleton, data_dir=args.data_dir)
     check_cli_output(args.json, "--json", trial.skeleton.path, trial.motion.path, trial.source_skeleton.path)
-    result = estimate(model, trial, sampler=args.sampler, particles=args.particles, layers=args.layers,
-                      seed=args.seed, observation=args.observation, missing=missing,
-                      progress=not args.quiet, refine=args.refine)
-    out = result.to_json()
+    prepared = _prepare_and_echo(model, args, prog)
+
+    def rows(frames, errors):  # the per-frame table, a chunk at a time as the frames finish
+        for i, f in enumerate(frames):
+            print(f"{f:>7} {errors['optimistic_error_mm'][i]:11.1f} {errors['weighted_error_mm'][i]:9.1f} "
+                  f"{errors['expected_error_mm'][i]:9.1f}", flush=True)
+
     if not args.quiet:
-        print(f"{'frame':>7} {'optimistic':>11} {'weighted':>9} {'expected':>9}   (mm)")
-        for i, f in enumerate(out["frames"]):
-            print(f"{f:>7} {out['per_frame']['optimistic_error_mm'][i]:11.1f} "
-                  f"{out['per_frame']['weighted_error_mm'][i]:9.1f} {out['per_frame']['expected_error_mm'][i]:9.1f}")
+        print(f"{'frame':>7} {'optimistic':>11} {'weighted':>9} {'expected':>9}   (mm)", flush=True)
+    result = estimate(model, trial, seed=args.seed, missing=missing, progress=not args.quiet, refine=args.refine,
+                      prepared=prepared, on_frames=None if args.quiet else rows)
+    out = result.to_json()
     print(f"{args.sampler}: {len(out['frames'])} frames, mean optimistic {out['optimistic_error_mm']:.1f} mm, "
           f"weighted {out['weighted_error_mm']:.1f} mm, expected pose {out['expected_error_mm']:.1f} mm; "
           f"{out['logdensity_evaluations']} log-density evaluations, {out['seconds']:.1f} s "
@@ -345,6 +405,28 @@ def run_estimate(args: argparse.Namespace) -> int:
         with output_stream(args.json) as fh:
             fh.write(text)
     return 0
+
+
+def _prepare_and_echo(model, args: argparse.Namespace, prog: str):
+    """The sampler built for ``estimate``'s options, and its budget's split said
+    on stderr (unless ``--quiet``): "emcee: 40 walkers × 12 ensembles ... = 960
+    evaluations per frame"."""
+    from samplers import base
+
+    from .errors import DataError
+    from .estimate import prepare, sampler_options
+
+    try:
+        prepared = prepare(model, args.sampler, particles=args.particles, layers=args.layers,
+                           observation=args.observation, budget=args.budget)
+        options = sampler_options(prepared[0], args.sampler, particles=args.particles, layers=args.layers,
+                                  budget=args.budget)  # as prepare built them, on the bound model
+    except DataError as err:
+        raise UsageError(str(err), prog=prog) from None
+    if not args.quiet:
+        asked = f" (asked: {args.budget})" if args.budget is not None else ""
+        print(f"budget: {base.describe_budget(args.sampler, prepared[0], options)}{asked}", file=sys.stderr)
+    return prepared
 
 
 def _estimate_keypoints(args: argparse.Namespace, prog: str) -> int:
@@ -399,17 +481,29 @@ def _estimate_keypoints(args: argparse.Namespace, prog: str) -> int:
 def configure_reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("experiment", choices=REPRODUCE_EXPERIMENTS,
                    help="novel-pose: §5.1, novel poses from 3D mocap; combined-pose: §5.2, walking whilst "
-                   "waving from 9 points in 2D; occlusion: §5.3, occluded right arm and lost knee in 2D")
+                   "waving from 9 points in 2D; occlusion: §5.3, occluded right arm and lost knee in 2D; "
+                   "basis-activities: §6, leave-one-activity-out and a greedy choice of basis activities "
+                   "(docs/basis-activities.md)")
     p.add_argument("--test", type=trial_spec_arg, metavar="TRIAL:START:STOP:STEP",
-                   help="test frames (default: the protocol's, 35_01:1:358:4)")
-    p.add_argument("--seeds", type=int, default=5, help="APF seeds 0..K-1 (default 5)")
+                   help="test frames (default: the protocol's, 35_01:1:358:4; not for basis-activities)")
+    p.add_argument("--seeds", type=int, default=None,
+                   help="APF seeds 0..K-1 (default 5; basis-activities 3)")
     p.add_argument("--training-seeds", type=int, default=1, metavar="K",
                    help="train the models from K seeds of the initialisation 0..K-1 and pool the runs, so the "
-                   "spread covers training too (default 1)")
+                   "spread covers training too (default 1; not for basis-activities)")
+    p.add_argument("--pool", action="append", metavar="TRIAL:START:STOP:STEP[:periodic|:rbf]",
+                   help="basis-activities only: one pool activity, its training frames; the validation frames "
+                   "lie STEP/2 after every second of them (STEP even).  Repeat for each; default the six "
+                   "activities of docs/basis-activities.md")
+    p.add_argument("--inducing", type=int, default=None, metavar="M",
+                   help="basis-activities only: inducing inputs per non-root node (FITC), 0 for full GPs (default 20)")
+    p.add_argument("--min-gain", type=float, default=None, metavar="MM",
+                   help="basis-activities only: stop the greedy selection when the best candidate improves the "
+                   "validation error by less than MM mm (default 1)")
     p.add_argument("--particles", type=int, default=100, help="particles (default 100)")
     p.add_argument("--layers", type=int, default=10, help="annealing layers (default 10)")
-    p.add_argument("--json", metavar="FILE", help="write the result as JSON here")
-    p.add_argument("--plots", metavar="DIR", help="write the figures (PNG) here")
+    p.add_argument("--json", metavar="FILE", help="write the result as JSON here (default: not written)")
+    p.add_argument("--plots", metavar="DIR", help="write the figures (PNG) here (default: none)")
     p.add_argument("--no-cache", action="store_true", help="retrain even if a cached model matches")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_data_dir(p)
@@ -419,21 +513,46 @@ def run_reproduce(args: argparse.Namespace) -> int:
     from .experiments import EXPERIMENTS, format_table
 
     prog = f"{PROG} reproduce"
+    basis = args.experiment == "basis-activities"
+    if args.seeds is None:
+        args.seeds = 3 if basis else 5
     if args.seeds < 1 or args.particles < 2 or args.layers < 1 or args.training_seeds < 1:
         raise UsageError("--seeds must be >= 1, --training-seeds >= 1, --particles >= 2, --layers >= 1", prog=prog)
+    given = [o for o, v in (("--pool", args.pool), ("--inducing", args.inducing), ("--min-gain", args.min_gain))
+             if v is not None]
+    if given and not basis:
+        raise UsageError(f"{', '.join(given)}: only for basis-activities", prog=prog)
+    if basis and (args.test is not None or args.training_seeds != 1):
+        raise UsageError("basis-activities takes no --test or --training-seeds: it validates on the pool's own "
+                         "frames (--pool) with one training seed", prog=prog)
+    if basis and ((args.inducing is not None and args.inducing < 0)
+                  or (args.min_gain is not None and not args.min_gain >= 0)):
+        raise UsageError("--inducing must be >= 0 and --min-gain a number of mm >= 0", prog=prog)
     experiment, title = EXPERIMENTS[args.experiment]
     # Outputs are checked before the experiment runs; their folders (results/) are made.
     check_cli_output(args.json, "--json", make_parents=True)
     if args.plots:
         check_output_dir(args.plots, what="--plots")
-    result = experiment(data_dir=args.data_dir, test=args.test, seeds=args.seeds, particles=args.particles,
-                        layers=args.layers, plots_dir=args.plots, progress=not args.quiet,
-                        use_cache=not args.no_cache, training_seeds=args.training_seeds)
+    if basis:
+        from .experiments.basis_activities import format_basis_table
+
+        options = {k: v for k, v in (("pool", args.pool), ("inducing", args.inducing), ("min_gain", args.min_gain))
+                   if v is not None}
+        result = experiment(data_dir=args.data_dir, seeds=args.seeds, particles=args.particles, layers=args.layers,
+                            plots_dir=args.plots, progress=not args.quiet, use_cache=not args.no_cache, **options)
+    else:
+        result = experiment(data_dir=args.data_dir, test=args.test, seeds=args.seeds, particles=args.particles,
+                            layers=args.layers, plots_dir=args.plots, progress=not args.quiet,
+                            use_cache=not args.no_cache, training_seeds=args.training_seeds)
     from .experiments.report import machine
 
     result["machine"] = machine()
-    print(f"{title}: train {', '.join(result['protocol']['train'])}; test {result['protocol']['test']}")
-    print(format_table(result))
+    if basis:
+        print(f"{title}: pool {', '.join(result['pool'])}")
+        print(format_basis_table(result))
+    else:
+        print(f"{title}: train {', '.join(result['protocol']['train'])}; test {result['protocol']['test']}")
+        print(format_table(result))
     if args.plots:
         print("figures: " + ", ".join(result["plots"]))
     if args.json:
@@ -475,9 +594,9 @@ def configure_compare(p: argparse.ArgumentParser) -> None:
                    help=f"refinements after the search, of {', '.join(REFINE_METHODS)} (default none)")
     p.add_argument("--observation", choices=("3d", "2d"), default="3d",
                    help="3d markers, or their orthographic (z, y) image (default 3d)")
-    p.add_argument("--missing", default="", metavar="MARKER,...", help="markers to leave out of the observation")
-    p.add_argument("--json", metavar="FILE", help="write every run as JSON here")
-    p.add_argument("--plots", metavar="DIR", help="write the error-against-evaluations figures (PNG) here")
+    p.add_argument("--missing", default="", metavar="MARKER,...", help=MISSING_HELP)
+    p.add_argument("--json", metavar="FILE", help="write every run as JSON here (default: not written)")
+    p.add_argument("--plots", metavar="DIR", help="write the error-against-evaluations figures (PNG) here (default: none)")
     p.add_argument("--quiet", action="store_true", help="no progress bars, no per-run lines")
     add_data_dir(p)
 
@@ -535,14 +654,63 @@ def run_compare(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------- the table
 
+# ---------------------------------------------------------------- samplers
+
+
+def configure_samplers(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", metavar="FILE", help="write the list as JSON here instead, '-' for stdout (default: the text list only)")
+
+
+def run_samplers(args: argparse.Namespace) -> int:
+    """``hgp-ppl samplers``: every registered sampler, where it comes from, its options and defaults."""
+    import inspect
+
+    from samplers import base
+
+    rows = []
+    for name in base.available():
+        try:
+            factory = base.get(name)
+        except Exception as err:  # noqa: BLE001  (a broken entry point: say so, list the rest)
+            rows.append({"name": name, "origin": base.origin(name), "error": f"{type(err).__name__}: {err}"})
+            continue
+        doc = (inspect.getdoc(factory) or "").split("\n\n")[0].replace("\n", " ")
+        doc = re.sub(r":\w+:`~?([^`]+)`", r"\1", doc).replace("``", "")  # reST roles and literals, as plain text
+        rows.append({"name": name, "origin": base.origin(name), "summary": doc,
+                     "options": {k: v if isinstance(v, (int, float, str, bool, type(None))) else repr(v)
+                                 for k, v in base.options_of(name)},
+                     "budget": "spends --budget" if getattr(factory, "budget_options", None) else
+                               "has no budget translation: runs with its own options"})
+    if args.json == "-":
+        print(dumps_json({"samplers": rows}, "stdout"))
+        return 0
+    for r in rows:
+        print(f"{r['name']}: {r['origin']}")
+        if "error" in r:
+            print(f"    cannot be loaded: {r['error']}")
+            continue
+        if r["summary"]:
+            print(f"    {r['summary']}")
+        opts = ", ".join(f"{k}={v}" for k, v in r["options"].items())
+        print(f"    options (default): {opts or 'none'}")
+        print(f"    {r['budget']}")
+    if args.json:
+        text = dumps_json({"samplers": rows}, args.json)
+        with output_stream(args.json) as fh:
+            fh.write(text)
+    return 0
+
+
 #: Subcommands: name -> Command(help, configure, run).
 COMMANDS: dict[str, Command] = {
     "markers": Command("the 15 markers (mm) of AMC frames, as JSON or CSV", configure_markers, run_markers),
     "train": Command("train an H-GPLVM, one root per --train activity", configure_train, run_train),
+    "samplers": Command("the registered samplers: where each comes from, its options and their defaults",
+                        configure_samplers, run_samplers),
     "estimate": Command("estimate the poses of test frames with a sampler; errors in mm",
                         configure_estimate, run_estimate),
     "reproduce": Command("reproduce an experiment of the paper (novel-pose §5.1, combined-pose §5.2, "
-                         "occlusion §5.3)",
+                         "occlusion §5.3) or its §6 study of basis activities (basis-activities)",
                          configure_reproduce, run_reproduce),
     "project": Command("2D keypoints of mocap frames through a pinhole camera, as a COCO-17 or Human3.6M-17 file",
                        configure_project, run_project),

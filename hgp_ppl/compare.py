@@ -130,6 +130,7 @@ def compare(model, trial, *, samplers: Sequence[str], budgets: Sequence[int], se
     ``on_run(run)`` is called as each run finishes (the CLI prints a row)."""
     check_grid(model, samplers, budgets, seeds, backed_off, refine)
     runs = []
+    total, done = len(backed_off) * len(samplers) * len(budgets) * len(refine) * seeds, 0
     for depth in backed_off:
         target = model.backed_off(depth) if depth else model
         for sampler in samplers:
@@ -142,8 +143,11 @@ def compare(model, trial, *, samplers: Sequence[str], budgets: Sequence[int], se
                 for method in refine:
                     for seed in range(seeds):
                         start = time.perf_counter()
+                        done += 1
+                        label = (f"[{done}/{total}] {sampler}, backed-off {depth}, budget {budget}"
+                                 f"{'' if method == 'none' else ', refine ' + method}, seed {seed + 1}/{seeds}")
                         est = estimate(target, trial, seed=seed, missing=missing, masks=masks, noise_mm=noise_mm,
-                                       progress=progress, prepared=prepared, refine=method)
+                                       progress=progress and label, prepared=prepared, refine=method)
                         run = {
                             "sampler": sampler, "backed_off": int(depth), "refine": method, "budget": int(budget),
                             "seed": seed,
@@ -217,32 +221,11 @@ def format_table(result: dict) -> str:
 
 def plot_error_vs_evaluations(result: dict, path, *, error: str = "optimistic_error_mm") -> None:
     """Error (mean over frames; mean ± sd over seeds) against evaluations per
-    frame, one line per sampler / backed-off depth / refinement."""
-    from .plots import _plt, save_figure
+    frame, one line per sampler / backed-off depth / refinement: writes
+    :func:`hgp_ppl.plots.error_vs_evaluations_figure` to ``path``."""
+    from .plots import error_vs_evaluations_figure, save_figure
 
-    plt = _plt()
-    rows = summary_rows(result)
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    lines: dict = {}
-    for r in rows:
-        lines.setdefault((r["sampler"], r["backed_off"], r["refine"]), []).append(r)
-    for (sampler, depth, method), rs in sorted(lines.items()):
-        rs = sorted(rs, key=lambda r: r["evaluations_per_frame"])
-        x = [r["evaluations_per_frame"] for r in rs]
-        y = np.asarray([r[error] for r in rs])
-        sd = np.asarray([r[error.replace("_mm", "") + "_sd"] for r in rs])
-        label = sampler + (f", backed off at depth {depth}" if depth else "") + (
-            f", refine {method}" if method != "none" else "")
-        ax.errorbar(x, y, yerr=sd, marker="o", capsize=3, label=label)
-    ax.set_xscale("log")
-    ax.set_xlabel("log-density evaluations per frame (log scale)")
-    ax.set_ylabel(f"{error.replace('_error_mm', '').replace('_', ' ')} error (mm)")
-    ax.set_title(f"{result.get('test') or 'test frames'}: error against evaluations (bars: sd over seeds)")
-    ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path, dpi=110)
+    save_figure(error_vs_evaluations_figure(result, error=error), path, dpi=110)
 
 
 def markdown_table(result: dict) -> str:

@@ -151,12 +151,38 @@ def observation_model(kind, *, sigma_mm: float | None = None, truncate_mm: float
     raise DataError(f"observation {kind!r}: expected 3d or 2d")
 
 
+def sampler_options(model, sampler: str, *, particles: int | None = None, layers: int | None = None,
+                    budget: int | None = None, options: dict | None = None) -> dict:
+    """The options :func:`prepare` builds ``sampler`` with: its translation
+    (``budget_options``) of ``particles`` × ``layers`` evaluations per frame, or
+    of ``budget`` evaluations per frame (the APF: ``budget // layers``
+    particles × ``layers``, 10 layers unless given; every other sampler: the
+    budget of an APF of ``budget // 10`` particles × 10 layers), then ``options``
+    on top.  A budget together with ``particles`` is a DataError."""
+    from samplers import base
+
+    if budget is not None:
+        if particles is not None:
+            raise DataError("give a budget or particles (× layers), not both")
+        if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 20:
+            raise DataError(f"budget {budget!r}: expected a whole number of evaluations per frame, at least 20")
+        if sampler == "apf":
+            layers = layers or 10
+            particles = max(2, int(budget) // layers)
+        else:
+            particles, layers = max(2, int(budget) // 10), 10
+    opts = base.budget_options(sampler, model, particles=particles, layers=layers)
+    opts.update(options or {})
+    return opts
+
+
 def prepare(model, sampler: str = "apf", *, particles: int | None = None, layers: int | None = None,
-            observation: str = "3d", options: dict | None = None):
+            observation: str = "3d", options: dict | None = None, budget: int | None = None):
     """The model with the observation model bound, and the sampler built for it.
 
-    ``particles`` × ``layers`` is the budget of log-density evaluations per
-    frame (None: 100 and 10, or the sampler's own defaults); each sampler
+    ``particles`` × ``layers``, or ``budget``, is the budget of log-density
+    evaluations per frame (None: 100 × 10, or the sampler's own defaults;
+    :func:`sampler_options`); each sampler
     translates it into its own options (``budget_options`` of its factory; a
     sampler without one refuses an explicit budget).  ``options`` are passed
     to the sampler on top.  Building (and so compiling) is the expensive part:
@@ -173,8 +199,7 @@ def prepare(model, sampler: str = "apf", *, particles: int | None = None, layers
     except KeyError as err:
         raise DataError(err.args[0]) from None
     try:
-        opts = base.budget_options(sampler, model, particles=particles, layers=layers)
-        opts.update(options or {})
+        opts = sampler_options(model, sampler, particles=particles, layers=layers, budget=budget, options=options)
         check_memory(model, sampler, opts)
         built = base.make(sampler, model, **opts)
     except DataError:
@@ -261,12 +286,19 @@ def check_memory(model, sampler: str, options: dict, frames: int = CHUNK) -> Non
                         f"{'use fewer particles' if 'particles' in what else 'use a smaller budget'}")
 
 
-def _search(s, keys, obs, progress: bool):
-    """Run sampler ``s`` on every frame (keys and observations batched over
-    frames), in chunks of one padded shape so it compiles once and a progress
-    bar can move; ``(result, search seconds, compile seconds)``."""
-    from tqdm.auto import tqdm
+#: (sampler, chunk size) pairs whose search has been compiled in this process: their
+#: first chunk is not announced as compiling again.
+_COMPILED_SEARCHES: set = set()
 
+
+def _search(s, keys, obs, progress, on_chunk=None):
+    """Run sampler ``s`` on every frame (keys and observations batched over
+    frames), in chunks of one padded shape so it compiles once and the progress
+    (``progress``: False, True or a stage label) can move; ``(result, search
+    seconds, compile seconds)``."""
+    from .progress import Stage, stage_label
+
+    enabled, label = stage_label(progress, f"{s.name} search")
     n = len(keys)
     devices = jax.device_count()
     size = max(1, min(CHUNK, -(-n // (2 * devices))))  # at least two chunks, so compilation can be told apart
@@ -279,7 +311,11 @@ def _search(s, keys, obs, progress: bool):
     # The first chunk pays for compilation: its excess over the other chunks'
     # median is reported as compilation, the rest as search.
     chunk_seconds, results = [], []
-    bar = tqdm(total=n, desc=f"{s.name} search", unit="frame", disable=not progress)
+    bar = Stage(label, total=n, unit="frames", enabled=enabled)
+    key = (id(s), size)
+    if key not in _COMPILED_SEARCHES:
+        bar.compiling()
+        _COMPILED_SEARCHES.add(key)
     for idx, pad in zip(chunks, padded):
         start = time.perf_counter()
         r = jax.block_until_ready(s.run_frames(keys[pad], jax.tree.map(lambda x, p=pad: x[p], obs)))
@@ -287,6 +323,8 @@ def _search(s, keys, obs, progress: bool):
         keep = len(idx)
         results.append(jax.tree.map(lambda x, k=keep: np.asarray(x)[:k], r))
         bar.update(len(idx))
+        if on_chunk is not None:
+            on_chunk(idx, results[-1])
     bar.close()
     typical = float(np.median(chunk_seconds[1:])) if len(chunk_seconds) > 1 else 0.0
     compile_seconds = max(0.0, chunk_seconds[0] - typical)
@@ -311,13 +349,14 @@ def refine_config(refine: str, options: dict | None = None):
         raise DataError(f"refine {refine!r}: {err}") from err
 
 
-def _refine_search(model, res, keys, obs, config, progress: bool):
+def _refine_search(model, res, keys, obs, config, progress, on_chunk=None):
     """:func:`hgp_ppl.refine.refine_frames` over the search's frames in the same
     chunks as :func:`_search` (one padded shape, one compilation);
     ``(refined result, extra evaluations (F,), seconds, compile seconds)``."""
-    from tqdm.auto import tqdm
-
+    from .progress import Stage, stage_label
     from .refine import refine_frames
+
+    enabled, label = stage_label(progress, f"refine ({config.method})")
 
     n = len(keys)
     devices = jax.device_count()
@@ -325,7 +364,11 @@ def _refine_search(model, res, keys, obs, config, progress: bool):
     chunks = [np.arange(lo, min(lo + size, n)) for lo in range(0, n, size)]
     padded = [np.concatenate([i, np.full(size - len(i), i[-1])]) for i in chunks]
     chunk_seconds, results, extras = [], [], []
-    bar = tqdm(total=n, desc=f"refine ({config.method})", unit="frame", disable=not progress)
+    bar = Stage(label, total=n, unit="frames", enabled=enabled)
+    key = ("refine", config, size)
+    if key not in _COMPILED_SEARCHES:
+        bar.compiling()
+        _COMPILED_SEARCHES.add(key)
     for idx, pad in zip(chunks, padded):
         take = lambda x, p=pad: np.asarray(x)[p]
         start = time.perf_counter()
@@ -336,6 +379,8 @@ def _refine_search(model, res, keys, obs, config, progress: bool):
         results.append(jax.tree.map(lambda x, k=keep: np.asarray(x)[:k], r))
         extras.append(np.asarray(extra)[:keep])
         bar.update(keep)
+        if on_chunk is not None:
+            on_chunk(idx, results[-1])
     bar.close()
     typical = float(np.median(chunk_seconds[1:])) if len(chunk_seconds) > 1 else 0.0
     compile_seconds = max(0.0, chunk_seconds[0] - typical)
@@ -411,6 +456,20 @@ def _reproject(obs_model, pm, em, free, w, obs):
     return np.asarray(proj), np.asarray(eproj), None if offset is None else np.asarray(offset)
 
 
+def _chunk_scorer(model, frame_numbers, truth, on_frames):
+    """``on_chunk(idx, result)`` for the search: scores the chunk's frames as
+    :func:`estimate` scores all of them, and hands them to ``on_frames``."""
+    def score(idx, r):
+        pm = np.asarray(model.markers_batch(r.poses))
+        em = np.asarray(model.markers_batch(r.expected_pose))
+        w = r.weights / r.weights.sum(1, keepdims=True)
+        errors = three_errors_mm(pm, w, em, truth[idx])
+        names = ("optimistic_error_mm", "weighted_error_mm", "expected_error_mm")
+        on_frames([int(frame_numbers[i]) for i in idx], dict(zip(names, (np.asarray(e) for e in errors))))
+
+    return score
+
+
 def estimate(
     model,
     trial: Trial,
@@ -424,8 +483,10 @@ def estimate(
     masks=None,
     noise_mm: float | None = None,
     options: dict | None = None,
-    progress: bool = True,
+    progress: bool | str = True,
     prepared=None,
+    budget: int | None = None,
+    on_frames=None,
     refine: str = "none",
     refine_options: dict | None = None,
 ) -> Estimate:
@@ -439,6 +500,15 @@ def estimate(
     rotation and the root's true translation along z; hypotheses are rendered
     with zero root and the particle's pelvis offset.  ``seed`` gives both the
     noise and the sampler's per-frame keys.
+    ``progress``: False (silent), True (a stage labelled ``"<sampler> search"``)
+    or the stage's label, e.g. ``"search hgplvm_apf seed 3/5"``
+    (:mod:`hgp_ppl.progress`: a "compiling" line, then a bar on a terminal or
+    plain lines elsewhere).
+    ``budget``: log-density evaluations per frame instead of ``particles`` ×
+    ``layers`` (:func:`sampler_options`).
+    ``on_frames(frames, errors)``: called as each chunk of frames is done
+    (searched, and refined when ``refine`` asks), with their AMC frame numbers
+    and ``{error name: (k,) mm}``, the same numbers the result will hold.
     ``prepared``: a ``(model, sampler)`` pair from :func:`prepare` (then
     ``sampler``, ``particles``, ``layers``, ``observation`` and ``options`` are
     taken as given to it).  ``seed``: an integer in [0, 2³² − 1].
@@ -458,7 +528,7 @@ def estimate(
     refine_cfg = refine_config(refine, refine_options)
     if prepared is None:
         prepared = prepare(model, sampler, particles=particles, layers=layers, observation=observation,
-                           options=options)
+                           options=options, budget=budget)
     model, s = prepared
     if refine_cfg.method != "none":
         from .refine import hgplvm_of
@@ -472,14 +542,17 @@ def estimate(
     syn = synthesise(model, trial, observation_model=obs_model, masks=masks, noise_mm=noise_mm, key=noise_key)
     truth, image, masks = syn.truth_markers, syn.image, syn.masks
     two_d = obs_model.dims == 2
-    res, seconds, compile_seconds = _search(s, jax.random.split(key, len(truth)), syn.observations, progress)
+    scored = None if on_frames is None else _chunk_scorer(model, trial.frame_numbers, truth, on_frames)
+    res, seconds, compile_seconds = _search(s, jax.random.split(key, len(truth)), syn.observations, progress,
+                                            None if refine_cfg.method != "none" else scored)
     chains, chain_components = _chains(res)
     _warn_unweighed(sampler, trial.frame_numbers, res)
     refine_evaluations, refine_seconds, refine_compile = 0, 0.0, 0.0
     if refine_cfg.method != "none":
         keys = jax.random.split(jax.random.fold_in(key, REFINE_KEY), len(truth))
+        refine_progress = f"{progress}: refine ({refine_cfg.method})" if isinstance(progress, str) else progress
         res, extra, refine_seconds, refine_compile = _refine_search(model, res, keys, syn.observations, refine_cfg,
-                                                                    progress)
+                                                                    refine_progress, scored)
         refine_evaluations = int(np.sum(extra))
         _warn_unweighed(f"{sampler} + {refine_cfg.method} refinement", trial.frame_numbers, res)
     pm = np.asarray(model.markers_batch(res.poses))

@@ -390,11 +390,13 @@ def estimate_keypoints(model, keypoints, camera=None, *, sampler: str = "apf", p
     points = jnp.asarray(np.where(mask[..., None], keypoints.points, np.nan), dtype)
     obs = jax.vmap(observe)(points, jnp.asarray(mask, dtype))
     key = jax.random.PRNGKey(seed)
-    res, seconds, compile_seconds = _search(s, jax.random.split(key, len(keypoints)), obs, progress)
-    _warn_unweighed(s.name, keypoints.frames, res)
-    evaluations = int(np.sum(res.logdensity_evaluations))
     cfg = prepared.track
     passes = cfg.passes if prepared.tracked is not None else 0
+    label = lambda what: progress and f"{s.name} search, pass {what}"
+    res, seconds, compile_seconds = _search(s, jax.random.split(key, len(keypoints)), obs,
+                                            label(f"1/{passes + 1} (frames alone)"))
+    _warn_unweighed(s.name, keypoints.frames, res)
+    evaluations = int(np.sum(res.logdensity_evaluations))
     t = np.asarray(keypoints.frames, np.float64)
     search_obs = obs
     for k in range(passes):
@@ -406,7 +408,7 @@ def estimate_keypoints(model, keypoints, camera=None, *, sampler: str = "apf", p
                                         jnp.asarray(robust_line(t, scale, cfg.window), dtype))
         bound, s = prepared.tracked
         keys = jax.random.split(jax.random.fold_in(key, k + 1), len(keypoints))
-        res, sec, comp = _search(s, keys, search_obs, progress)
+        res, sec, comp = _search(s, keys, search_obs, label(f"{k + 2}/{passes + 1} (tracked)"))
         _warn_unweighed(s.name, keypoints.frames, res)
         evaluations += int(np.sum(res.logdensity_evaluations))
         seconds += sec
@@ -414,7 +416,8 @@ def estimate_keypoints(model, keypoints, camera=None, *, sampler: str = "apf", p
     obs_model = bound.observation_model
     if refine_cfg.method != "none":
         keys = jax.random.split(jax.random.fold_in(key, REFINE_KEY), len(keypoints))
-        res, extra, rs, _ = _refine_search(bound, res, keys, search_obs, refine_cfg, progress)
+        res, extra, rs, _ = _refine_search(bound, res, keys, search_obs, refine_cfg,
+                                           progress and f"refine ({refine_cfg.method})")
         evaluations += int(np.sum(extra))
         seconds += rs
     w = _normalised(res.weights)

@@ -82,8 +82,11 @@ def _value_and_grad(flat, Y):
     return jax.value_and_grad(lambda v: gpdm_negative_log_posterior(_unflatten(v, Y.shape[0]), Y))(flat)
 
 
-def fit_gpdm(trial: Trial, config: GPDMConfig | None = None) -> TrainedGPDM:
-    """Train one GPDM on the frames of ``trial``."""
+def fit_gpdm(trial: Trial, config: GPDMConfig | None = None, *, progress=False) -> TrainedGPDM:
+    """Train one GPDM on the frames of ``trial``; ``progress``: False, True or a
+    stage label (:mod:`hgp_ppl.progress`)."""
+    from .progress import stage_label
+
     config = config or GPDMConfig()
     poses = np.asarray(trial.poses, dtype=np.float64)
     if poses.shape[0] < 4:
@@ -98,8 +101,9 @@ def fit_gpdm(trial: Trial, config: GPDMConfig | None = None) -> TrainedGPDM:
     flat0 = np.concatenate([X0.ravel(), np.asarray(obs0), dyn0])
     # Only the iteration limit is set: the GPDM trains with SciPy's default
     # L-BFGS-B tolerances and memory, as it did when SciPy ran it.
-    result = minimise(_value_and_grad, flat0, args=(Y,), iterations=config.iterations,
-                      name_for_errors=f"GPDM training on {trial.name}")
+    enabled, label = stage_label(progress, f"train GPDM ({trial.name})")
+    result = minimise(_value_and_grad, flat0, args=(Y,), iterations=config.iterations, progress=enabled,
+                      desc=label, name_for_errors=f"GPDM training on {trial.name}")
     n = Y.shape[0]
     X = result.x[: 2 * n].reshape(n, 2)
     obs_p = RBFBiasParams(*result.x[2 * n : 2 * n + 4])._replace(log_inverse_width=np.float64(0.0))

@@ -221,7 +221,7 @@ def animate_keypoints(path, *, frames, keypoints_px, keypoints_mask, estimate_px
     """Write the whole sequence to ``path`` as an animated GIF, one frame per
     entry of ``frames`` at ``fps`` frames per second (Pillow); returns ``path``.
 
-    Arguments as for :func:`keypoint_figure`; ``progress`` shows a tqdm bar.
+    Arguments as for :func:`keypoint_figure`; ``progress``: False, True or a stage label (:mod:`hgp_ppl.progress`).
     The GIF is written atomically: an interrupted run leaves no partial file.
     A missing folder raises :class:`~hgp_ppl.errors.DataError` before any work.
     """
@@ -232,12 +232,14 @@ def animate_keypoints(path, *, frames, keypoints_px, keypoints_mask, estimate_px
     if not np.isfinite(fps) or fps <= 0:
         raise ValueError(f"fps: expected a frame rate > 0, got {fps}")
     from matplotlib.animation import FuncAnimation, PillowWriter
-    from tqdm.auto import tqdm
+
+    from .progress import Stage, stage_label
 
     plt = _plt()
     n = len(data["frames"])
     fig, update = _draw(data)
-    bar = tqdm(total=n, desc="animation", unit="frame", disable=not progress)
+    enabled, label = stage_label(progress, f"write animation {Path(path).name}")
+    bar = Stage(label, total=n, unit="frames", enabled=enabled)
     try:
         anim = FuncAnimation(fig, update, frames=n, blit=False, repeat=False)
         with tempfile.TemporaryDirectory() as tmp:

@@ -356,7 +356,7 @@ _COMPILED_KEEP = 8
 _COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 3}
 
 
-def _compiled_chunk(fun, state: _State, args, *, cache_key=None, **options):
+def _compiled_chunk(fun, state: _State, args, *, cache_key=None, on_compile=None, **options):
     """The chunk function compiled for these argument shapes, and the seconds
     compiling took (0 when an earlier fit of the same objective and shapes
     compiled it: the GPDMs of activities of equal length share one).  The
@@ -367,6 +367,8 @@ def _compiled_chunk(fun, state: _State, args, *, cache_key=None, **options):
     if key in _COMPILED:
         _COMPILED.move_to_end(key)
         return _COMPILED[key], 0.0
+    if on_compile is not None:
+        on_compile()
     start = time.perf_counter()
     lowered = jax.jit(_chunk_function(fun, **options)).lower(state, args)
     try:
@@ -466,7 +468,8 @@ def minimise(
     iteration limit.
 
     The loop runs ``chunk`` iterations per compiled call; after each call the
-    progress bar (``progress``, titled ``desc``) moves and ``callback(iteration,
+    progress (``progress``, a :class:`~hgp_ppl.progress.Stage` labelled ``desc``:
+    a "compiling" line, then a bar or plain lines) moves and ``callback(iteration,
     objective)`` runs: at iterations ``chunk``, ``2 chunk``, ..., and at the last
     one when that is not a multiple of ``chunk``.  ``fit_seconds`` counts the
     compiled calls only (not compilation, the bar or the callback).  A
@@ -478,7 +481,7 @@ def minimise(
     ``cache_key``: a hashable name for ``fun``'s computation, for a caller that
     builds a new but equivalent ``fun`` each time.
     """
-    from tqdm.auto import tqdm
+    from .progress import Stage
 
     if chunk < 1:
         raise ValueError(f"minimise: chunk must be at least 1, got {chunk}")
@@ -489,15 +492,13 @@ def minimise(
     tol = (tolerance / _EPS) * _EPS
     history: list[float] = []
     done, fit_seconds = 0, 0.0
-    bar = tqdm(total=iterations, desc=desc, unit="it", disable=not progress)
+    bar = Stage(desc, total=iterations, unit="it", enabled=bool(progress))
     try:
         with jax.enable_x64(True), one_blas_thread():
             state = _initial_state(np.asarray(x0, dtype=np.float64), memory, max(int(iterations), 0))
             args = jax.device_put(args)
-            bar.set_postfix_str("compiling")
             compiled, compile_seconds = _compiled_chunk(fun, state, args, cache_key=cache_key, chunk=int(chunk),
-                                                        memory=memory, tol=tol, gtol=gtol)
-            bar.reset()  # the bar's clock and rate: the iterations only
+                                                        memory=memory, tol=tol, gtol=gtol, on_compile=bar.compiling)
             while True:
                 start = time.perf_counter()
                 state, fs = compiled(state, args)
@@ -511,8 +512,7 @@ def minimise(
                     what = f"objective {f}" if not np.isfinite(f) else f"non-finite gradient at objective {f}"
                     raise FloatingPointError(f"{name_for_errors} diverged ({what}) after {k} iterations{hint}")
                 if k > done:
-                    bar.set_postfix(objective=f"{f:.6g}", refresh=False)
-                    bar.update(k - done)
+                    bar.update(k - done, postfix=f"objective {f:.6g}")
                     done = k
                     if callback is not None:
                         callback(k, f)

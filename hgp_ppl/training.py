@@ -116,6 +116,8 @@ def fit(
     ``dynamics``: each root's dynamics prior, one of :data:`~hgp_ppl.state.DYNAMICS`
     per trial (default ``"periodic"`` for all: every activity a cycle).
 
+    ``progress``: False, True (a stage labelled ``train H-GPLVM (A activities)``)
+    or the stage's label (:mod:`hgp_ppl.progress`).
     All trials must be rendered on the same skeleton.  ``callback(iteration,
     objective)`` is called every ``config.chunk`` iterations, and after the
     last one.  Deterministic given ``config.seed`` (on one machine and library
@@ -356,6 +358,9 @@ def _dynamics_cholesky(sizes: tuple[int, ...], variance: float, inverse_width: f
 
 def _optimise(tree, config, activities, leaf_Y, params, progress, callback):
     """L-BFGS (:func:`~hgp_ppl.optimise.minimise`, compiled whole) on the float64 objective."""
+    from .progress import stage_label
+
+    enabled, label = stage_label(progress, f"train H-GPLVM ({len(activities)} activities)")
     leaf_Y = {k: np.asarray(v, dtype=np.float64) for k, v in leaf_Y.items()}
     kinds = tuple(a.dynamics for a in activities)
     dyn_chol = _dynamics_cholesky(tuple(a.rows[1] - a.rows[0] for a in activities), config.dynamics_variance,
@@ -373,8 +378,8 @@ def _optimise(tree, config, activities, leaf_Y, params, progress, callback):
 
     result = minimise(
         value_and_grad, flat0, args=(leaf_Y, dyn_chol), iterations=config.iterations,
-        tolerance=config.tolerance, gtol=1e-8, memory=20, record_initial=True, progress=progress,
-        desc="training H-GPLVM", chunk=config.chunk, callback=callback, name_for_errors="training",
+        tolerance=config.tolerance, gtol=1e-8, memory=20, record_initial=True, progress=enabled,
+        desc=label, chunk=config.chunk, callback=callback, name_for_errors="training",
         hint="; try a larger inner_noise or fewer iterations",
         # Fits of the same tree, activity sizes and objective settings (training
         # seeds, say) share one compilation; seed, iteration count and initial

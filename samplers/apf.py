@@ -494,4 +494,11 @@ def budget_options(model, *, particles=None, layers=None) -> dict:
     return out
 
 
+def describe_budget(model, options: dict) -> str:
+    """particles × layers = evaluations per frame."""
+    n, r = int(options.get("num_particles", 100)), int(options.get("num_layers", 10))
+    return f"{n} particles × {r} layers = {n * r} evaluations per frame"
+
+
 make.budget_options = budget_options
+make.describe_budget = describe_budget

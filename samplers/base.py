@@ -395,6 +395,44 @@ def get(name: str) -> Callable[..., Sampler]:
     return factory
 
 
+def origin(name: str) -> str:
+    """Where sampler ``name`` comes from: ``"built-in (samplers.apf:make)"``,
+    ``"entry point (module:attr, from DIST)"`` or ``"registered in this process"``."""
+    if name in _REGISTRY and name not in _LAZY and name not in _entry_points():
+        return "registered in this process"
+    if name in _LAZY:
+        return f"built-in ({_LAZY[name]})"
+    ep = _entry_points()[name]
+    dist = getattr(getattr(ep, "dist", None), "name", None)
+    return f"entry point ({ep.value}{', from ' + dist if dist else ''})"
+
+
+def options_of(name: str) -> list[tuple[str, object]]:
+    """Sampler ``name``'s options and their defaults: its factory's keyword
+    arguments, and the fields of the config dataclass it takes (``config=``)."""
+    import dataclasses
+    import inspect
+
+    factory = get(name)
+    try:
+        sig = inspect.signature(factory, eval_str=True)
+    except (NameError, TypeError, ValueError):  # an annotation that does not evaluate here
+        sig = inspect.signature(factory)
+    out = []
+    for p in list(sig.parameters.values())[1:]:  # the first is the model
+        if p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL):
+            continue
+        kinds = getattr(p.annotation, "__args__", (p.annotation,))
+        config = next((k for k in kinds if dataclasses.is_dataclass(k)), None)
+        if p.name == "config" and config is not None:
+            fixed = {"kind"}  # chosen by the registered name (nuts, mala), not an option
+            out.extend((f.name, f.default) for f in dataclasses.fields(config)
+                       if f.default is not dataclasses.MISSING and f.name not in fixed)
+        else:
+            out.append((p.name, None if p.default is p.empty else p.default))
+    return out
+
+
 def make(name: str, model, **options) -> Sampler:
     """Build the sampler ``name`` for ``model``."""
     return get(name)(model, **options)
@@ -421,4 +459,16 @@ def budget_options(name: str, model, *, particles: int | None = None, layers: in
     if particles is None and layers is None:
         return {}
     raise BudgetError(f"sampler {name!r} does not say how to spend a budget of particles × layers "
-                      "(its factory has no budget_options); run it without --particles/--layers")
+                      "(its factory has no budget_options); run it without --particles/--layers/--budget")
+
+
+def describe_budget(name: str, model, options: dict) -> str:
+    """How sampler ``name`` with ``options`` spends its log-density evaluations
+    per frame, in words (``"emcee: 40 walkers × 12 ensembles × 2 activities = 960
+    evaluations per frame"``): its factory's ``describe_budget``, or, for a
+    sampler without one, its options as given."""
+    describe = getattr(get(name), "describe_budget", None)
+    if describe is not None:
+        return f"{name}: {describe(model, options)}"
+    shown = ", ".join(f"{k}={v}" for k, v in sorted(options.items())) or "its defaults"
+    return f"{name}: {shown} (the sampler does not say how many evaluations that is)"

@@ -334,13 +334,29 @@ def make(model, *, num_walkers: int | None = None, num_steps: int = 100, activit
 def budget_options(model, *, particles=None, layers=None) -> dict:
     """The APF's particles × layers evaluations as walkers × steps: the fewest
     walkers emcee allows (2·D + 4) and as many steps as fit in each
-    component's share of the budget (at least 2, which may exceed a tiny budget)."""
+    component's share of the budget.  A budget too small for 2 steps of one
+    ensemble per component is a :class:`~samplers.base.BudgetError`."""
     dim = layout(model).size
     walkers = 2 * dim + 4
     budget = (particles or 100) * (layers or 10)
+    groups = base.num_components(model)
     # walkers · (steps + 1) per component: the initial ensemble counts too
-    steps = max(2, budget // (walkers * base.num_components(model)) - 1)
+    steps = budget // (walkers * groups) - 1
+    if steps < 2:
+        raise base.BudgetError(f"a budget of {budget} evaluations is less than emcee's smallest run: {walkers} "
+                               f"walkers × 3 ensembles (the initial one and 2 steps) × {groups} components = "
+                               f"{walkers * 3 * groups}")
     return {"num_walkers": walkers, "num_steps": steps}
 
 
+def describe_budget(model, options: dict) -> str:
+    """walkers × ensembles × components = evaluations per frame."""
+    walkers = int(options.get("num_walkers") or 4 * layout(model).size)  # make's defaults
+    steps = int(options.get("num_steps", 100))
+    groups = 1 if options.get("activity") is not None else base.num_components(model)
+    return (f"{walkers} walkers × {steps + 1} ensembles (the initial one and {steps} steps) × {groups} "
+            f"activities = {walkers * (steps + 1) * groups} evaluations per frame")
+
+
 make.budget_options = budget_options
+make.describe_budget = describe_budget

@@ -590,7 +590,21 @@ def _make_kind(kind):
             options["max_num_doublings"] = BUDGET_DOUBLINGS
         return options
 
+    def describe_budget(model, options: dict) -> str:
+        """chains × components × (1 + warm-up + samples steps), each step up to its gradient evaluations."""
+        config = MCMCConfig(**{**options, "kind": kind})
+        groups = 1 if config.activity is not None else base.num_components(model)
+        per_step = 2 ** (config.max_num_doublings or 6) - 1 if kind == "nuts" else 1
+        steps = config.num_warmup + config.num_samples
+        worst = config.num_chains * groups * (1 + steps * per_step)
+        cap = f", capped at {config.budget}" if config.budget is not None else ""
+        each = f"up to {per_step} evaluations each" if per_step > 1 else "1 evaluation each"
+        return (f"{config.num_chains} chains × {groups} activities × (1 initial + {config.num_warmup} warm-up + "
+                f"{config.num_samples} sampling steps, {each}) ≤ {min(worst, config.budget or worst)} "
+                f"evaluations per frame{cap}")
+
     factory.budget_options = budget_options
+    factory.describe_budget = describe_budget
     return factory
 
 

@@ -384,4 +384,16 @@ def budget_options(model, *, particles=None, layers=None) -> dict:
     return {"num_particles": int(n), "budget": int(n * (layers or 10))}
 
 
+def describe_budget(model, options: dict) -> str:
+    """particles, MCMC steps per stage, and the stages that fit in the budget."""
+    config = SMCConfig(**options)
+    per_stage = config.num_particles * (config.num_mcmc_steps + 3)
+    cap = config.stage_cap()
+    limit = (f"≤ {config.budget} evaluations per frame" if config.budget is not None
+             else "no budget: as many stages as tempering takes")
+    return (f"{config.num_particles} particles; each tempering stage costs {config.num_particles} × "
+            f"({config.num_mcmc_steps} MCMC steps + 3) = {per_stage}, at most {cap} stage{'s' * (cap != 1)}: {limit}")
+
+
 make.budget_options = budget_options
+make.describe_budget = describe_budget

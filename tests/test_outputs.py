@@ -218,6 +218,9 @@ def fake_estimation(monkeypatch, skel35, tmp_path):
         return calls["result"]
 
     monkeypatch.setattr(estimate_module, "estimate", fake)
+    # The command builds its sampler before estimating (to say how it spends the budget): a stand-in too.
+    monkeypatch.setattr(estimate_module, "prepare", lambda m, sampler, **kw: (m, SimpleNamespace(name=sampler)))
+    monkeypatch.setattr(estimate_module, "sampler_options", lambda *a, **kw: {})
     model = tmp_path / "m.npz"
     model.write_bytes(b"a model")
     return calls, model

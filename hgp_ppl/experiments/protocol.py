@@ -27,9 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..data import cache_dir, parse_trial_spec, parse_training_spec
+from ..data import cache_dir, parse_training_spec, parse_trial_spec
 from ..errors import DataError, ParseError
 from ..kinematics import MARKER_NAMES
+from ..progress import Stage
 from .runner import StageTimes
 
 
@@ -214,11 +215,19 @@ def trained_models(protocol: Protocol, *, data_dir=None, progress=True, use_cach
                                  {"hgplvm": middle - start, "gpdm": end - middle})
     start = time.perf_counter()
     dynamics = [parse_training_spec(spec)[1] for spec in protocol.train]
-    hg = HGPLVM(fit(trials, config=fit_config, dynamics=dynamics, progress=progress), trials[0].skeleton)
+    label = f"train H-GPLVM ({len(trials)} activities, seed {fit_config.seed})"
+    hg = HGPLVM(fit(trials, config=fit_config, dynamics=dynamics, progress=progress and label), trials[0].skeleton)
     seconds = {"hgplvm": time.perf_counter() - start}
     times.add("train H-GPLVM", start)
     start = time.perf_counter()
-    gpdms = [fit_gpdm(t, gpdm_config) for t in trials]
+    with Stage(f"train GPDM ({len(trials)} activities, seed {gpdm_config.seed})", total=len(trials),
+               unit="activities", enabled=bool(progress)) as stage:
+        gpdms = []
+        for t in trials:
+            if not gpdms:
+                stage.compiling()
+            gpdms.append(fit_gpdm(t, gpdm_config))
+            stage.update(1, postfix=t.name)
     seconds["gpdm"] = time.perf_counter() - start
     times.add("train GPDMs", start)
     if use_cache:

@@ -39,10 +39,12 @@ class StageTimes:
 
 
 def run_methods(methods: dict, trial, masks, seeds, particles, layers, progress, times, noise_mm=None,
-                setup_seconds: dict | None = None) -> dict:
+                setup_seconds: dict | None = None, context: str = "") -> dict:
     """Each method — ``label: (model, observation model or kind, sampler options)`` —
     over every seed on ``trial``, compiling its APF once; ``{label: [Estimate per seed]}``.
-    ``setup_seconds``, if given, gets each label's seconds building its sampler."""
+    ``setup_seconds``, if given, gets each label's seconds building its sampler.
+    Each search's progress is labelled ``search LABEL seed k/K`` and ``context``
+    (e.g. ``", training seed 2/3"``)."""
     runs = {}
     for label, (model, obs_model, options) in methods.items():
         start = time.perf_counter()
@@ -51,9 +53,10 @@ def run_methods(methods: dict, trial, masks, seeds, particles, layers, progress,
         if setup_seconds is not None:
             setup_seconds[label] = setup_seconds.get(label, 0.0) + time.perf_counter() - start
         runs[label] = []
-        for s in seeds:
+        for k, s in enumerate(seeds):
             start = time.perf_counter()
-            runs[label].append(estimate(model, trial, seed=s, masks=masks, noise_mm=noise_mm, progress=progress,
+            stage = f"search {label} seed {k + 1}/{len(seeds)}{context}" if progress else False
+            runs[label].append(estimate(model, trial, seed=s, masks=masks, noise_mm=noise_mm, progress=stage,
                                         prepared=prepared))
             times.add(f"{label}: compile + search", start)
         times.seconds[f"{label}: search (per seed, after compilation)"] = float(
@@ -119,14 +122,30 @@ def run_over_training_seeds(protocol, methods_for, trial, masks, seeds, particle
                                     times=times, fit_config=replace(fit_config, seed=fit_config.seed + t),
                                     gpdm_config=replace(gpdm_config, seed=gpdm_config.seed + t))
         methods, setup = methods_for(models), {}
+        if progress and t == 0:
+            _overall(methods, seeds, training_seeds)
+        context = f", training seed {t + 1}/{training_seeds}" if training_seeds > 1 else ""
         for label, rs in run_methods(methods, trial, masks, seeds, particles, layers, progress, times,
-                                     noise_mm, setup_seconds=setup).items():
+                                     noise_mm, setup_seconds=setup, context=context).items():
             runs.setdefault(label, []).extend(rs)
             _add_timings(timings.setdefault(label, _no_timings()), models, methods[label][0], setup[label], rs)
     summaries = {m: summarise(rs, seeds, training_seeds) for m, rs in runs.items()}
     for m, summary in summaries.items():
         summary["timings"] = timings[m]
     return runs, summaries
+
+
+def _overall(methods: dict, seeds, training_seeds: int) -> None:
+    """The overall line of a multi-stage run, on stderr: what is still to come."""
+    import sys
+
+    searches = len(methods) * len(seeds) * training_seeds
+    trainings = 2 * (training_seeds - 1)
+    what = f"{searches} searches ({len(methods)} methods × {len(seeds)} seeds"
+    what += f" × {training_seeds} training seeds)" if training_seeds > 1 else ")"
+    if trainings:
+        what += f" and {trainings} more trainings (H-GPLVM and GPDM for training seeds 2 to {training_seeds})"
+    print(f"to do: {what}: {', '.join(methods)}", file=sys.stderr, flush=True)
 
 
 def _no_timings() -> dict:
