@@ -227,7 +227,7 @@ def trained_models(protocol: Protocol, *, data_dir=None, progress=True, use_cach
             if not gpdms:
                 stage.compiling()
             gpdms.append(fit_gpdm(t, gpdm_config))
-            stage.update(1, postfix=t.name)
+            stage.update(1, postfix=f"last: {t.name}" if stage.terminal else "")
     seconds["gpdm"] = time.perf_counter() - start
     times.add("train GPDMs", start)
     if use_cache:
