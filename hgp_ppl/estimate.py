@@ -456,16 +456,24 @@ def _reproject(obs_model, pm, em, free, w, obs):
     return np.asarray(proj), np.asarray(eproj), None if offset is None else np.asarray(offset)
 
 
+ERROR_NAMES = ("optimistic_error_mm", "weighted_error_mm", "expected_error_mm")
+
+
+def _score(model, res, truth):
+    """The particles' markers (F, N, 15, 3), the expected poses' (F, 15, 3), the
+    normalised weights (F, N) and the three errors (F,) each against ``truth``."""
+    pm = np.asarray(model.markers_batch(res.poses))
+    em = np.asarray(model.markers_batch(res.expected_pose))
+    w = res.weights / res.weights.sum(1, keepdims=True)
+    return pm, em, w, three_errors_mm(pm, w, em, truth)
+
+
 def _chunk_scorer(model, frame_numbers, truth, on_frames):
     """``on_chunk(idx, result)`` for the search: scores the chunk's frames as
-    :func:`estimate` scores all of them, and hands them to ``on_frames``."""
+    :func:`estimate` scores all of them (:func:`_score`), and hands them to ``on_frames``."""
     def score(idx, r):
-        pm = np.asarray(model.markers_batch(r.poses))
-        em = np.asarray(model.markers_batch(r.expected_pose))
-        w = r.weights / r.weights.sum(1, keepdims=True)
-        errors = three_errors_mm(pm, w, em, truth[idx])
-        names = ("optimistic_error_mm", "weighted_error_mm", "expected_error_mm")
-        on_frames([int(frame_numbers[i]) for i in idx], dict(zip(names, (np.asarray(e) for e in errors))))
+        errors = _score(model, r, truth[idx])[3]
+        on_frames([int(frame_numbers[i]) for i in idx], dict(zip(ERROR_NAMES, (np.asarray(e) for e in errors))))
 
     return score
 
@@ -555,11 +563,8 @@ def estimate(
                                                                     refine_progress, scored)
         refine_evaluations = int(np.sum(extra))
         _warn_unweighed(f"{sampler} + {refine_cfg.method} refinement", trial.frame_numbers, res)
-    pm = np.asarray(model.markers_batch(res.poses))
-    em = np.asarray(model.markers_batch(res.expected_pose))
-    w = res.weights / res.weights.sum(1, keepdims=True)
-    opt, wtd, exp = three_errors_mm(pm, w, em, truth)
-    names = ("optimistic_error_mm", "weighted_error_mm", "expected_error_mm")
+    pm, em, w, (opt, wtd, exp) = _score(model, res, truth)
+    names = ERROR_NAMES
     parts = {}
     for part, members in BODY_PARTS.items():
         idx = np.asarray([MARKER_NAMES.index(m) for m in members])

@@ -11,8 +11,8 @@ animation) reports through a :class:`Stage`:
   and a last line with the time taken; never a carriage return;
 - with ``enabled=False`` (the command line's ``--quiet``), nothing at all.
 
-:class:`Stages` numbers the stages of a multi-stage command (``[3/12] search
-hgplvm_apf seed 3/5``), so the overall progress is in every label.
+A multi-stage command says its overall progress in its labels
+(``search hgplvm_apf seed 3/5``) and in a first line of what is to come.
 """
 
 from __future__ import annotations
@@ -121,24 +121,6 @@ class Stage:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-class Stages:
-    """The numbered stages of one command: ``stages.label("train H-GPLVM")`` is
-    ``"[1/N] train H-GPLVM"``, the next ``"[2/N] ..."``.  ``total`` may grow as
-    the command learns how much there is to do (:meth:`add`)."""
-
-    def __init__(self, total: int = 0):
-        self.total, self.done = total, 0
-
-    def add(self, n: int) -> None:
-        """``n`` more stages to come."""
-        self.total += n
-
-    def label(self, text: str) -> str:
-        """The next stage's numbered label."""
-        self.done += 1
-        return f"[{self.done}/{max(self.total, self.done)}] {text}"
 
 
 def stage_label(progress, default: str) -> tuple[bool, str]:

@@ -37,6 +37,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
+import numpy as np
 
 from .gp import JITTER, LOG_2PI, Posterior, noise_variance
 from .kernels import RBFBiasParams, rbf_bias, rbf_bias_diag
@@ -51,8 +52,10 @@ def _check(approximation: str) -> None:
                          f"{', '.join(APPROXIMATIONS)}")
 
 
-def _parts(params: RBFBiasParams, Z, X, approximation: str):
-    """``Lm`` (chol K_MM), ``A = Lm⁻¹ K_MN`` (M, N), the diagonal Λ (N,) and tr(K − Q)."""
+def _woodbury(params: RBFBiasParams, Z, X, Y, approximation: str):
+    """What the likelihood and the posterior share: ``Lm`` (chol K_MM), the
+    diagonal Λ (N,), ``LB`` (chol of B = I + A Λ⁻¹ Aᵀ with A = Lm⁻¹ K_MN),
+    ``c = LB⁻¹ A Λ⁻¹ Y`` (M, D), ``Λ^-½ Y`` and tr(K − Q)."""
     m = Z.shape[0]
     Kmm = rbf_bias(params, Z, Z) + JITTER * jnp.eye(m, dtype=Z.dtype)
     Lm = jnp.linalg.cholesky(Kmm)
@@ -60,7 +63,11 @@ def _parts(params: RBFBiasParams, Z, X, approximation: str):
     gap = jnp.maximum(rbf_bias_diag(params, X) - jnp.sum(A**2, 0), 0.0)  # diag(K − Q) ≥ 0
     noise = noise_variance(params) + JITTER
     lam = noise + gap if approximation == "fitc" else jnp.full(X.shape[:1], noise)
-    return Lm, A, lam, jnp.sum(gap)
+    s = jnp.sqrt(lam)
+    As, Ys = A / s, Y / s[:, None]
+    LB = jnp.linalg.cholesky(jnp.eye(m, dtype=Z.dtype) + As @ As.T)
+    c = jsl.solve_triangular(LB, As @ Ys, lower=True)
+    return Lm, lam, LB, c, Ys, jnp.sum(gap)
 
 
 def sparse_log_likelihood(params: RBFBiasParams, Z, X, Y, approximation: str = "vfe"):
@@ -69,12 +76,7 @@ def sparse_log_likelihood(params: RBFBiasParams, Z, X, Y, approximation: str = "
     O(N M² + N M D) through the Woodbury identity."""
     _check(approximation)
     n, d = Y.shape
-    _, A, lam, trace = _parts(params, Z, X, approximation)
-    s = jnp.sqrt(lam)
-    As, Ys = A / s, Y / s[:, None]
-    B = jnp.eye(Z.shape[0], dtype=Z.dtype) + As @ As.T
-    LB = jnp.linalg.cholesky(B)
-    c = jsl.solve_triangular(LB, As @ Ys, lower=True)
+    _, lam, LB, c, Ys, trace = _woodbury(params, Z, X, Y, approximation)
     out = (-0.5 * n * d * LOG_2PI - 0.5 * d * jnp.sum(jnp.log(lam)) - d * jnp.sum(jnp.log(jnp.diag(LB)))
            - 0.5 * jnp.sum(Ys**2) + 0.5 * jnp.sum(c**2))
     if approximation == "vfe":
@@ -107,11 +109,7 @@ def _sparse_posterior(params, Z, X, Y, mean, scale, approximation) -> Posterior:
     Y = jnp.asarray(Y, X.dtype)
     mean = jnp.zeros(Y.shape[1], X.dtype) if mean is None else jnp.asarray(mean, X.dtype)
     scale = jnp.broadcast_to(jnp.asarray(scale, X.dtype), (Y.shape[1],))
-    Lm, A, lam, _ = _parts(params, Z, X, approximation)
-    s = jnp.sqrt(lam)
-    As = A / s
-    LB = jnp.linalg.cholesky(jnp.eye(Z.shape[0], dtype=Z.dtype) + As @ As.T)
-    c = jsl.solve_triangular(LB, As @ (Y / s[:, None]), lower=True)
+    Lm, _, LB, c, _, _ = _woodbury(params, Z, X, Y, approximation)
     # α = Σ K_MN Λ⁻¹ Y = Lm⁻ᵀ LB⁻ᵀ c
     alpha = jsl.solve_triangular(Lm.T, jsl.solve_triangular(LB.T, c, lower=False), lower=False)
     return Posterior(params, Z, alpha, _factor(Lm, LB), mean, scale)
@@ -121,7 +119,5 @@ def initial_inducing(X, m: int):
     """``m`` rows of the initial latents ``X`` (N, q), evenly spaced over the
     rows: training frames are in time order, so they spread along every
     activity's path through the latent space."""
-    import numpy as np
-
     idx = np.round(np.linspace(0, X.shape[0] - 1, m)).astype(int)
     return np.asarray(X)[idx].copy()

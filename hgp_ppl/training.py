@@ -349,10 +349,9 @@ def _flatten(params):
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))  # one compilation, not one per operation
 def _dynamics_cholesky(sizes: tuple[int, ...], variance: float, inverse_width: float, noise: float,
-                       kinds: tuple[str, ...] | None = None):
+                       kinds: tuple[str, ...]):
     """Cholesky factors of the roots' dynamics prior covariances, one per activity (size and kind)."""
     config = FitConfig(dynamics_variance=variance, dynamics_inverse_width=inverse_width, dynamics_noise=noise)
-    kinds = kinds or ("periodic",) * len(sizes)
     return [jnp.linalg.cholesky(dynamics_covariance(n, config, k)) for n, k in zip(sizes, kinds)]
 
 
@@ -364,8 +363,7 @@ def _optimise(tree, config, activities, leaf_Y, params, progress, callback):
     leaf_Y = {k: np.asarray(v, dtype=np.float64) for k, v in leaf_Y.items()}
     kinds = tuple(a.dynamics for a in activities)
     dyn_chol = _dynamics_cholesky(tuple(a.rows[1] - a.rows[0] for a in activities), config.dynamics_variance,
-                                  config.dynamics_inverse_width, config.dynamics_noise,
-                                  None if set(kinds) == {"periodic"} else kinds)
+                                  config.dynamics_inverse_width, config.dynamics_noise, kinds)
     # With no sparse node, ``inducing`` is an empty dict: no entries in the
     # vector, which stays what it was before sparse nodes existed.
     flat0, unravel = _flatten(params)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from hgp_ppl import cli
-from hgp_ppl.progress import COMPILING, Stage, Stages
+from hgp_ppl.progress import COMPILING, Stage
 
 #: What a progress bar's time estimate looks like ("[00:11<58:58]", "?it/s", "ETA").
 ETA = re.compile(r"<\d\d:\d\d|\d\d:\d\d<|\?it/s|ETA", re.IGNORECASE)
@@ -71,13 +71,6 @@ def test_disabled_progress_writes_nothing():
         st.compiling()
         st.update(3)
     assert out.getvalue() == ""
-
-
-def test_stages_number_their_labels():
-    stages = Stages(2)
-    assert stages.label("train") == "[1/2] train"
-    assert stages.label("search") == "[2/2] search"
-    assert stages.label("more") == "[3/3] more"
 
 
 # ---------------------------------------------------------------- a reproduce run, stderr not a terminal
