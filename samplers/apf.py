@@ -211,18 +211,47 @@ def gaussian(rng_key, values, sd):
     return unravel(flat + sd * jax.random.normal(rng_key, flat.shape, flat.dtype))
 
 
-def _crossover_level(crossover, rng_key, latents: dict) -> dict:
-    """``crossover`` applied to every node of ``latents`` with its own key,
-    vmapped over the nodes of equal shape (one call, e.g. one sort, per shape)."""
+def _shape_groups(shapes: dict) -> list:
+    """The nodes of ``shapes`` (node -> shape) grouped by shape, in first-seen order."""
     groups: dict = {}
-    for node, v in latents.items():
-        groups.setdefault(jnp.shape(v), []).append(node)
+    for node, shape in shapes.items():
+        groups.setdefault(tuple(shape), []).append(node)
+    return list(groups.values())
+
+
+def _crossover_keys(rng_key, shapes: dict) -> list:
+    """One key per node of ``shapes`` (node -> shape), a group of equal shapes at a time."""
+    return [jax.random.split(jax.random.fold_in(rng_key, g), len(nodes))
+            for g, nodes in enumerate(_shape_groups(shapes))]
+
+
+def _crossover_level(crossover, keys: list, latents: dict) -> dict:
+    """``crossover`` applied to every node of ``latents`` with its own key
+    (:func:`_crossover_keys`), vmapped over the nodes of equal shape (one
+    call, e.g. one sort, per shape)."""
     out = {}
-    for g, (shape, nodes) in enumerate(groups.items()):
-        keys = jax.random.split(jax.random.fold_in(rng_key, g), len(nodes))
-        crossed = jax.vmap(crossover)(keys, jnp.stack([latents[n] for n in nodes]))
+    for group, nodes in zip(keys, _shape_groups({n: jnp.shape(v) for n, v in latents.items()})):
+        crossed = jax.vmap(crossover)(group, jnp.stack([latents[n] for n in nodes]))
         out.update({n: crossed[i] for i, n in enumerate(nodes)})
     return out
+
+
+def layer_keys(h, rng_key, num_particles: int) -> dict:
+    """Every key one layer's back-off draws with, derived from the layer's key.
+
+    They depend on nothing else, so :func:`run` derives those of all layers
+    before its loop over layers: on CPU each derivation is a small loop of
+    its own, and inside the loop they were a fifth of a layer's time."""
+    k_res, k_noise, k_perm = jax.random.split(rng_key, 3)
+    free = h.free_parameters
+    return {
+        "resample": k_res,
+        "disperse": [jax.random.fold_in(k_noise, depth) for depth in range(len(h.levels))],
+        "crossover": [None] + [_crossover_keys(jax.random.fold_in(k_perm, depth),
+                                               {n: (num_particles, h.latent_dim(n)) for n in level})
+                               for depth, level in enumerate(h.levels) if depth],
+        "free": jax.random.split(jax.random.fold_in(k_noise, len(h.nodes)), max(1, len(free))),
+    }
 
 
 def _shifted(loglik):
@@ -266,7 +295,7 @@ def bisect_beta(loglik, target_survival, steps: int = 60):
         too_many = survival(mid) > target_survival  # survival still high: β can grow
         return jnp.where(too_many, mid, lo), jnp.where(too_many, hi, mid)
 
-    lo, hi = jax.lax.fori_loop(0, steps, body, (jnp.log(1e-9), jnp.log(1e9)))
+    lo, hi = jax.lax.fori_loop(0, steps, body, (jnp.log(1e-9), jnp.log(1e9)), unroll=True)
     return jnp.exp(0.5 * (lo + hi))
 
 
@@ -274,8 +303,10 @@ def bisect_beta(loglik, target_survival, steps: int = 60):
 
 
 def init(rng_key, model, observation, config: APFConfig) -> APFState:
-    """Initial particles: root draws, the other nodes zero (they are descended
-    to before they are weighed), free parameters from N(0, sd²)."""
+    """Initial particles: root draws, every node below the first layer's
+    frontier at its conditional mean given its parent (a state is always
+    descended below the frontier it is weighed at), free parameters from
+    N(0, sd²)."""
     h = base.as_hierarchy(model)
     N = config.num_particles
     _, k_noise = jax.random.split(rng_key)
@@ -286,7 +317,49 @@ def init(rng_key, model, observation, config: APFConfig) -> APFState:
     free = h.free_parameters
     for key, (name, sd) in zip(jax.random.split(k_free, max(1, len(free))), free.items()):
         particles[name] = gaussian(key, jnp.zeros(N), sd)
-    return APFState(particles, comps, jnp.asarray(0, jnp.int32), observation)
+    in_f = frontier(h, config.depths(len(h.levels))[0], can_back_off(h, observation, config))
+    return APFState(descend(h, particles, comps, in_f), comps, jnp.asarray(0, jnp.int32), observation)
+
+
+def frontier(h, d, can) -> dict:
+    """Per node: is it searched at tree depth ``d``?  Reached from the root,
+    stopping at depth ``d``, at a leaf, or at a node below which the search may
+    not go (``can``: :func:`can_back_off`)."""
+    depth = {n: k for k, level in enumerate(h.levels) for n in level}
+    reached = {h.nodes[0]: jnp.asarray(True)}
+    in_f = {}
+    for n in h.nodes:
+        r = reached[n]
+        stop = (depth[n] >= d) | (not h.children(n)) | ~can[n]
+        in_f[n] = r & stop
+        for c in h.children(n):
+            reached[c] = r & ~stop
+    return in_f
+
+
+def can_back_off(h, observation, config: APFConfig) -> dict:
+    """Per node: may the search descend below it?  (``searchable``, or always
+    with ``respect_missing=False``.)"""
+    if not config.respect_missing:
+        return {n: jnp.asarray(True) for n in h.nodes}
+    return h.searchable(observation)
+
+
+def below(h, in_f) -> dict:
+    """Per node: is it strictly below the frontier ``in_f``?"""
+    under = {h.nodes[0]: jnp.asarray(False)}
+    for n in h.nodes[1:]:
+        p = h.parent(n)
+        under[n] = under[p] | in_f[p]
+    return under
+
+
+def descend(h, particles, comps, in_f) -> dict:
+    """``particles`` with every node below the frontier ``in_f`` set to its
+    conditional mean given its (descended) parent, top-down."""
+    under = below(h, in_f)
+    return h.walk(particles, comps, lambda node, mean, var, pos, c: (jnp.where(under[node], mean, pos[node]), c),
+                  None, batched=True)[0]
 
 
 # ---------------------------------------------------------------- layer 2: the kernel
@@ -301,43 +374,17 @@ class Kernel:
     crossover: Callable = field(default=permute)
     disperse: Callable = field(default=gaussian)
 
-    def _frontier(self, h, d, can):
-        """Per node: is it searched at depth ``d``?  Reached from the root and stopping there."""
-        depth = {n: k for k, level in enumerate(h.levels) for n in level}
-        reached = {h.nodes[0]: jnp.asarray(True)}
-        in_f = {}
-        for n in h.nodes:
-            r = reached[n]
-            stop = (depth[n] >= d) | (not h.children(n)) | ~can[n]
-            in_f[n] = r & stop
-            for c in h.children(n):
-                reached[c] = r & ~stop
-        return in_f
-
-    def _can_back_off(self, h, observation):
-        if not self.config.respect_missing:
-            return {n: jnp.asarray(True) for n in h.nodes}
-        return h.searchable(observation)
-
-    def _effective(self, h, particles, comps, in_f):
-        """Latents with every node below the frontier set to its conditional mean."""
-
-        def visit(node, mean, var, pos, under):
-            p = h.parent(node)
-            under = {**under, node: under[p] | in_f[p]}
-            return jnp.where(under[node], mean, pos[node]), under
-
-        return h.walk(particles, comps, visit, {h.nodes[0]: jnp.asarray(False)}, batched=True)[0]
-
     def weigh(self, state: APFState, model):
         """The layer's frontier, the descended particles, their weights w^β, β,
         and whether no particle's likelihood was finite (then w is equal)."""
         h = base.as_hierarchy(model)
         cfg = self.config
-        can = self._can_back_off(h, state.observation)
+        can = can_back_off(h, state.observation, cfg)
         depths = jnp.asarray(cfg.depths(len(h.levels)))
-        in_f = self._frontier(h, depths[state.layer], can)
-        eff = self._effective(h, state.particles, state.components, in_f)
+        in_f = frontier(h, depths[state.layer], can)
+        # The particles are already descended below this layer's frontier
+        # (by init, or by back_off into it): no walk here.
+        eff = state.particles
         ll = jax.vmap(lambda x, c: base.component(model, c).log_likelihood(x, state.observation))(
             base.positions_of(h, eff), state.components)
         alphas = jnp.asarray(cfg.survival_rates())
@@ -349,22 +396,24 @@ class Kernel:
         """Weigh layer ``state.layer``, resample, and back off into the next layer."""
         return self.back_off(rng_key, state, model, self.weigh(state, model))
 
-    def back_off(self, rng_key, state: APFState, model, weighed):
+    def back_off(self, rng_key, state: APFState, model, weighed, keys: dict | None = None):
         """Resample the particles of ``state`` by ``weighed`` (what :meth:`weigh`
-        returned for it) and back off into the next layer."""
+        returned for it) and back off into the next layer.  ``keys``: the
+        layer's :func:`layer_keys` of ``rng_key``, if derived already."""
         h = base.as_hierarchy(model)
         cfg = self.config
         N, R = cfg.num_particles, cfg.num_layers
         names = h.nodes
         root = names[0]
-        k_res, k_noise, k_perm = jax.random.split(rng_key, 3)
+        keys = layer_keys(h, rng_key, N) if keys is None else keys
         can, in_f, eff, w, beta, none = weighed
         ess = 1.0 / jnp.sum(w**2)
-        idx = self.resample(k_res, w, N)
+        idx = self.resample(keys["resample"], w, N)
         chosen = jax.tree.map(lambda v: v[idx], eff)
         comps = state.components[idx]
         depths = jnp.asarray(cfg.depths(len(h.levels)))
-        nxt = self._frontier(h, depths[jnp.minimum(state.layer + 1, R - 1)], can)
+        nxt = frontier(h, depths[jnp.minimum(state.layer + 1, R - 1)], can)
+        under = below(h, nxt)
         var = jnp.asarray(cfg.noise_variances())[state.layer]
         sd = jnp.sqrt(var)
         crossover = self.crossover if cfg.crossover else no_crossover
@@ -381,22 +430,24 @@ class Kernel:
                 start = {root: chosen[root]}
                 fresh = {root: jnp.asarray(False)}
             else:
-                fresh, start = {}, {}
+                fresh, start, start_mean = {}, {}, {}
                 for node in level:
                     mean, _ = jax.vmap(h.conditional, in_axes=(None, 0, 0))(node, new[h.parent(node)], comps)
                     fresh[node] = nxt[node] & ~in_f[node]
                     start[node] = jnp.where(fresh[node], mean, chosen[node])
-            moved = self.disperse(jax.random.fold_in(k_noise, depth), start, sd)
-            crossed = _crossover_level(crossover, jax.random.fold_in(k_perm, depth), moved) if depth else moved
+                    start_mean[node] = mean
+            moved = self.disperse(keys["disperse"][depth], start, sd)
+            crossed = _crossover_level(crossover, keys["crossover"][depth], moved) if depth else moved
             for node in level:
                 kept = nxt[node] & in_f[node]
                 # tree.map: a flat hierarchy's one node is a whole position PyTree
                 new[node] = jax.tree.map(
                     lambda x, m, c, f=nxt[node] & fresh[node], k=kept: jnp.where(f, x, jnp.where(k, m, c)),
                     crossed[node], moved[node], chosen[node])
+                if depth:  # below the next frontier: the conditional mean given the new parent
+                    new[node] = jnp.where(under[node], start_mean[node], new[node])
         free = h.free_parameters
-        k_free = jax.random.fold_in(k_noise, len(names))
-        for key, (name, free_sd) in zip(jax.random.split(k_free, max(1, len(free))), free.items()):
+        for key, (name, free_sd) in zip(keys["free"], free.items()):
             new[name] = self.disperse(key, chosen[name], free_sd * jnp.sqrt(var / cfg.sigma))
         info = APFInfo(beta, ess, ess / N, jnp.stack([in_f[n] for n in names]), var, none)
         return APFState(new, comps, state.layer + 1, state.observation), info
@@ -421,9 +472,10 @@ def run(kernel: Kernel, model, rng_key, observation) -> base.Result:
     cfg = kernel.config
     k0, k1 = jax.random.split(rng_key)
     state = init(k0, model, observation, cfg)
-    state, infos = jax.lax.scan(lambda s, k: kernel(k, s, model), state, jax.random.split(k1, cfg.num_layers - 1))
-    _, in_f, eff, w, beta, none = kernel.weigh(state, model)
     h = base.as_hierarchy(model)
+    keys = jax.vmap(lambda k: layer_keys(h, k, cfg.num_particles))(jax.random.split(k1, cfg.num_layers - 1))
+    state, infos = jax.lax.scan(lambda s, k: kernel.back_off(None, s, model, kernel.weigh(s, model), k), state, keys)
+    _, in_f, eff, w, beta, none = kernel.weigh(state, model)
     names = h.nodes
     eff = base.positions_of(h, eff)
     last = APFInfo(beta, 1.0 / jnp.sum(w**2), 1.0 / jnp.sum(w**2) / cfg.num_particles,
