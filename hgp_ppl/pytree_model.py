@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .kinematics import markers
+from .kinematics import MARKER_NAMES, markers
 
 
 class PyTreeModel:
@@ -67,10 +67,29 @@ class PyTreeModel:
         return other
 
     def markers_batch(self, poses):
-        """:meth:`markers` of poses (..., 50) -> (..., 15, 3) mm, as one compiled
-        call with the model as its argument (op by op, the kinematics of a
-        batch took seconds to dispatch)."""
-        return _markers_batch(self, jnp.asarray(poses))
+        """:meth:`markers` of poses (..., 50) -> (..., 15, 3) mm, compiled with the
+        model as its argument (op by op, the kinematics of a batch took seconds
+        to dispatch), in blocks of :data:`MARKER_BLOCK` poses, the last one
+        padded: one compiled program serves every batch shape (a run scores
+        chunks, the last chunk, all frames, the truth: each shape compiled on
+        its own was a third of a first ``estimate``).  Inside ``jit`` (traced
+        poses) it is one vmap."""
+        if isinstance(poses, jax.core.Tracer):
+            return _markers_batch(self, poses)
+        poses = jnp.asarray(poses)
+        flat = poses.reshape((-1, poses.shape[-1]))
+        n = flat.shape[0]
+        if n == 0:
+            return jnp.zeros(poses.shape[:-1] + (len(MARKER_NAMES), 3), poses.dtype)
+        blocks = []
+        for lo in range(0, n, MARKER_BLOCK):
+            block = flat[lo:lo + MARKER_BLOCK]
+            k = block.shape[0]
+            if k < MARKER_BLOCK:  # padded with copies of the last pose, dropped again
+                block = jnp.concatenate([block, jnp.broadcast_to(block[-1:], (MARKER_BLOCK - k, block.shape[1]))])
+            blocks.append(np.asarray(_markers_batch(self, block))[:k])
+        out = np.concatenate(blocks) if len(blocks) > 1 else blocks[0]
+        return jnp.asarray(out.reshape(poses.shape[:-1] + out.shape[-2:]))
 
     def markers(self, pose):
         """The shared kinematics: pose (50,) -> 15 markers (15, 3) in mm, zero root."""
@@ -127,6 +146,10 @@ class TreeComponentTarget(ComponentTarget):
     def decode(self, position: dict):
         """The model's decoding of ``position`` to a pose (50,) in degrees."""
         return self.model.decode(position)
+
+
+#: Poses per compiled call of :meth:`PyTreeModel.markers_batch` (a few ms of kinematics on a CPU).
+MARKER_BLOCK = 1024
 
 
 @jax.jit
