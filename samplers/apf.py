@@ -468,22 +468,43 @@ def build_kernel(config: APFConfig | None = None, *, resample_fn: Callable | Non
 
 
 def run(kernel: Kernel, model, rng_key, observation) -> base.Result:
-    """The whole search for one frame."""
+    """The whole search for one frame.
+
+    One loop over the R layers, each weighed, and backed off from unless it
+    is the last (a ``lax.cond`` on the layer, which stays a branch under
+    vmap over frames): the likelihood is compiled once, where weighing the
+    last layer after the loop compiled a second copy of it."""
     cfg = kernel.config
+    R, N = cfg.num_layers, cfg.num_particles
     k0, k1 = jax.random.split(rng_key)
     state = init(k0, model, observation, cfg)
     h = base.as_hierarchy(model)
-    keys = jax.vmap(lambda k: layer_keys(h, k, cfg.num_particles))(jax.random.split(k1, cfg.num_layers - 1))
-    state, infos = jax.lax.scan(lambda s, k: kernel.back_off(None, s, model, kernel.weigh(s, model), k), state, keys)
-    _, in_f, eff, w, beta, none = kernel.weigh(state, model)
     names = h.nodes
-    eff = base.positions_of(h, eff)
-    last = APFInfo(beta, 1.0 / jnp.sum(w**2), 1.0 / jnp.sum(w**2) / cfg.num_particles,
-                   jnp.stack([in_f[n] for n in names]), jnp.asarray(0.0, infos.noise.dtype), none)
-    info = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), infos, last)
+    per_layer = jax.random.split(k1, R - 1) if R > 1 else k1[None]
+    per_layer = jnp.concatenate([per_layer, per_layer[-1:]]) if R > 1 else per_layer  # the last layer draws nothing
+    keys = jax.vmap(lambda k: layer_keys(h, k, N))(per_layer)
+    noise_dtype = jnp.asarray(cfg.noise_variances()).dtype
+
+    def layer(carry, xs):
+        state, _ = carry
+        k, r = xs
+        weighed = kernel.weigh(state, model)
+        _, in_f, _, w, beta, none = weighed
+
+        def last(_):
+            ess = 1.0 / jnp.sum(w**2)
+            return state, APFInfo(beta, ess, ess / N, jnp.stack([in_f[n] for n in names]),
+                                  jnp.asarray(0.0, noise_dtype), none)
+
+        new, info = jax.lax.cond(r < R - 1, lambda _: kernel.back_off(None, state, model, weighed, k), last, None)
+        return (new, w), info
+
+    w0 = jnp.full((N,), 1.0 / N)
+    (state, w), info = jax.lax.scan(layer, (state, w0), (keys, jnp.arange(R)))
+    eff = base.positions_of(h, state.particles)
     poses = base.decode_particles(model, eff, state.components)
     return base.Result(eff, w, poses, base.expected_pose(poses, w), info,
-                       jnp.asarray(cfg.num_particles * cfg.num_layers, jnp.int32), state.components)
+                       jnp.asarray(N * R, jnp.int32), state.components)
 
 
 # ---------------------------------------------------------------- compiled entry points (model as argument)
