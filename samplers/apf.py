@@ -295,7 +295,7 @@ def bisect_beta(loglik, target_survival, steps: int = 60):
         too_many = survival(mid) > target_survival  # survival still high: β can grow
         return jnp.where(too_many, mid, lo), jnp.where(too_many, hi, mid)
 
-    lo, hi = jax.lax.fori_loop(0, steps, body, (jnp.log(1e-9), jnp.log(1e9)), unroll=True)
+    lo, hi = jax.lax.fori_loop(0, steps, body, (jnp.log(1e-9), jnp.log(1e9)))
     return jnp.exp(0.5 * (lo + hi))
 
 
