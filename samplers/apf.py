@@ -396,10 +396,12 @@ class Kernel:
         """Weigh layer ``state.layer``, resample, and back off into the next layer."""
         return self.back_off(rng_key, state, model, self.weigh(state, model))
 
-    def back_off(self, rng_key, state: APFState, model, weighed, keys: dict | None = None):
+    def back_off(self, rng_key, state: APFState, model, weighed, keys: dict | None = None, work=None):
         """Resample the particles of ``state`` by ``weighed`` (what :meth:`weigh`
         returned for it) and back off into the next layer.  ``keys``: the
-        layer's :func:`layer_keys` of ``rng_key``, if derived already."""
+        layer's :func:`layer_keys` of ``rng_key``, if derived already.
+        ``work``: :func:`level_work` for this layer, to skip the levels that
+        need no conditional means or no crossover (the result is the same)."""
         h = base.as_hierarchy(model)
         cfg = self.config
         N, R = cfg.num_particles, cfg.num_layers
@@ -430,14 +432,27 @@ class Kernel:
                 start = {root: chosen[root]}
                 fresh = {root: jnp.asarray(False)}
             else:
-                fresh, start, start_mean = {}, {}, {}
+                def means(level=level):
+                    return {node: jax.vmap(h.conditional, in_axes=(None, 0, 0))(node, new[h.parent(node)], comps)[0]
+                            for node in level}
+
+                # Where no node of the level can be newly searched or below the
+                # next frontier, its means are not used: the stand-in is never read.
+                start_mean = means() if work is None else jax.lax.cond(
+                    work[0][depth], means, lambda level=level: {n: chosen[n] for n in level})
+                fresh, start = {}, {}
                 for node in level:
-                    mean, _ = jax.vmap(h.conditional, in_axes=(None, 0, 0))(node, new[h.parent(node)], comps)
                     fresh[node] = nxt[node] & ~in_f[node]
-                    start[node] = jnp.where(fresh[node], mean, chosen[node])
-                    start_mean[node] = mean
+                    start[node] = jnp.where(fresh[node], start_mean[node], chosen[node])
             moved = self.disperse(keys["disperse"][depth], start, sd)
-            crossed = _crossover_level(crossover, keys["crossover"][depth], moved) if depth else moved
+            if not depth:
+                crossed = moved
+            elif work is None:
+                crossed = _crossover_level(crossover, keys["crossover"][depth], moved)
+            else:  # crossed latents are used only where a node is newly searched
+                crossed = jax.lax.cond(work[1][depth],
+                                       lambda d=depth, m=moved: _crossover_level(crossover, keys["crossover"][d], m),
+                                       lambda m=moved: m)
             for node in level:
                 kept = nxt[node] & in_f[node]
                 # tree.map: a flat hierarchy's one node is a whole position PyTree
@@ -467,13 +482,41 @@ def build_kernel(config: APFConfig | None = None, *, resample_fn: Callable | Non
     return Kernel(config, resample_fn, crossover_fn or permute, disperse_fn or gaussian)
 
 
-def run(kernel: Kernel, model, rng_key, observation) -> base.Result:
+def level_work(config: APFConfig, num_levels: int, layer, blocked) -> tuple:
+    """Which tree levels backing off from ``layer`` can need work at: (conditional
+    means (num_levels,) bool, crossover (num_levels,) bool).
+
+    A node is newly searched only at a depth between this layer's and the next
+    layer's frontier depths, and below the next frontier only deeper than it,
+    or anywhere when a node of some frame may not be searched below
+    (``blocked``: a frontier may then stop higher).  With the default schedule
+    most levels of most layers need neither, and ``lax.cond`` on these flags
+    skips them; computed from the (unbatched) layer index and a flag over all
+    frames, the flags keep ``cond`` a branch under vmap over frames."""
+    depths = jnp.asarray(config.depths(num_levels))
+    cur, nxt = depths[layer], depths[jnp.minimum(layer + 1, config.num_layers - 1)]
+    t = jnp.arange(num_levels)
+    cross = (t <= nxt) & ((t > cur) | (nxt < cur))
+    return cross | (t > nxt) | blocked, cross
+
+
+def blocked_anywhere(h, observations, config: APFConfig, batched: bool = False):
+    """Whether any node of any frame may not be searched below (a bool)."""
+    def one(o):
+        return ~jnp.all(jnp.stack([jnp.asarray(v) for v in can_back_off(h, o, config).values()]))
+
+    return jnp.any(jax.vmap(one)(observations)) if batched else one(observations)
+
+
+def run(kernel: Kernel, model, rng_key, observation, blocked=None) -> base.Result:
     """The whole search for one frame.
 
     One loop over the R layers, each weighed, and backed off from unless it
     is the last (a ``lax.cond`` on the layer, which stays a branch under
     vmap over frames): the likelihood is compiled once, where weighing the
-    last layer after the loop compiled a second copy of it."""
+    last layer after the loop compiled a second copy of it.  ``blocked``:
+    :func:`blocked_anywhere` over all the frames searched together (default:
+    this frame's), for :func:`level_work`."""
     cfg = kernel.config
     R, N = cfg.num_layers, cfg.num_particles
     k0, k1 = jax.random.split(rng_key)
@@ -484,6 +527,8 @@ def run(kernel: Kernel, model, rng_key, observation) -> base.Result:
     per_layer = jnp.concatenate([per_layer, per_layer[-1:]]) if R > 1 else per_layer  # the last layer draws nothing
     keys = jax.vmap(lambda k: layer_keys(h, k, N))(per_layer)
     noise_dtype = jnp.asarray(cfg.noise_variances()).dtype
+    if blocked is None:
+        blocked = blocked_anywhere(h, observation, cfg)
 
     def layer(carry, xs):
         state, _ = carry
@@ -496,7 +541,9 @@ def run(kernel: Kernel, model, rng_key, observation) -> base.Result:
             return state, APFInfo(beta, ess, ess / N, jnp.stack([in_f[n] for n in names]),
                                   jnp.asarray(0.0, noise_dtype), none)
 
-        new, info = jax.lax.cond(r < R - 1, lambda _: kernel.back_off(None, state, model, weighed, k), last, None)
+        work = level_work(cfg, len(h.levels), r, blocked)
+        new, info = jax.lax.cond(r < R - 1, lambda _: kernel.back_off(None, state, model, weighed, k, work), last,
+                                 None)
         return (new, w), info
 
     w0 = jnp.full((N,), 1.0 / N)
@@ -521,7 +568,8 @@ def _run(kernel, model, rng_key, observation):
 @base.counted("apf.run_frames")
 def _run_frames(kernel, model, rng_keys, observations):
     model = base.resolve(model)
-    return jax.vmap(lambda k, o: run(kernel, model, k, o))(rng_keys, observations)
+    blocked = blocked_anywhere(base.as_hierarchy(model), observations, kernel.config, batched=True)
+    return jax.vmap(lambda k, o: run(kernel, model, k, o, blocked))(rng_keys, observations)
 
 
 @partial(jax.jit, static_argnums=0)
