@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import mkdocs_build
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
@@ -30,29 +29,19 @@ def test_docs_cite_nothing_outside_the_repository():
     assert not found, "docs name files outside the repository:\n" + "\n".join(found)
 
 
-def _mkdocs_env() -> dict[str, str]:
-    env = dict(os.environ, NO_MKDOCS_2_WARNING="1")
-    default_data = ROOT.parent / "shared" / "data" / "cmu"
-    if "HGP_PPL_DATA_DIR" not in env and default_data.is_dir():
-        env["HGP_PPL_DATA_DIR"] = str(default_data)  # for pages whose code runs at build time
-    return env
-
-
 def _build(config: Path, site: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--config-file", str(config),
-                           "--site-dir", str(site)], cwd=config.parent, env=_mkdocs_env(),
-                          capture_output=True, text=True, timeout=600, check=False)
+    return mkdocs_build(config, site, timeout=600)
 
 
 @pytest.mark.slow
-def test_site_builds_strict_with_api_reference(tmp_path):
+def test_site_builds_strict_with_api_reference(request):
     pytest.importorskip("mkdocs")
     pytest.importorskip("mkdocstrings_handlers.python")
     pytest.importorskip("material")
     pytest.importorskip("markdown_exec")
-    site = tmp_path / "site"
-    done = _build(ROOT / "mkdocs.yml", site)
-    assert done.returncode == 0, f"mkdocs build --strict failed:\n{done.stdout}\n{done.stderr}"
+    # The session's one build of the site (conftest.site_build; tests/test_site_browser.py opens it too).
+    code, stdout, stderr, site = request.getfixturevalue("site_build")
+    assert code == 0, f"mkdocs build --strict failed:\n{stdout}\n{stderr}"
 
     index = (site / "index.html").read_text(encoding="utf-8")
     assert "hierarchical Gaussian process latent variable" in index

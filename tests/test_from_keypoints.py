@@ -328,10 +328,18 @@ def test_track_config_errors():
 
 
 @pytest.mark.slow
-def test_tracking_steadies_the_root(model, walk35):
+def test_tracking_steadies_the_root(model, walk35, monkeypatch):
     """On 24 noisy frames of 35_01 seen from the side, the tracked pass' root
     is nearer the truth than every frame's own (measured on the 90-frame
-    benchmark: 122 -> 71 mm), and the world error falls with it."""
+    benchmark: 122 -> 71 mm), and the world error falls with it.
+
+    The frames run in chunks of 3, the chunk size of the ``estimated``
+    fixture's 6 frames, so both passes reuse its two compiled searches (same
+    sampler, budget and camera model; the camera is data); each frame has its
+    own key, so the chunking changes no answer beyond float rounding."""
+    from hgp_ppl import estimate as estimate_module
+
+    monkeypatch.setattr(estimate_module, "CHUNK", 3)
     from hgp_ppl.data import Trial
     from hgp_ppl.from_keypoints import estimate_keypoints, keypoint_observation_model, prepare_keypoints
     from hgp_ppl.keypoints import Keypoints, markers_from_keypoints
