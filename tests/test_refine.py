@@ -62,7 +62,10 @@ def test_refinement_never_worsens_the_best_particle_and_reduces_the_error(model,
         else:
             start = R.pose_logdensity(model, model.decode(top), leaves, {}, o, latent_prior=False)
         # The first refined particle is the search's best (top_k), started there.
-        np.testing.assert_allclose(float(r.info.start[f, 0]), float(start), rtol=1e-4, atol=1e-3)
+        # rtol 1e-3: the pose density's GP variances near the training points
+        # are differences of nearly equal float32 numbers, and compiled
+        # contexts that fuse differently gave values 1.5e-4 to 3e-4 apart.
+        np.testing.assert_allclose(float(r.info.start[f, 0]), float(start), rtol=1e-3, atol=1e-3)
         assert np.all(np.asarray(r.info.final[f]) >= np.asarray(r.info.start[f]) - 1e-5)
         assert float(np.max(r.info.final[f])) >= float(start) - 1e-5
     np.testing.assert_allclose(np.asarray(r.weights.sum(1)), 1.0, rtol=1e-5)
