@@ -16,7 +16,7 @@ Prints three tables:
    the sharded search and its overhead, not what two GPUs gain (docs/gpus.md).
 
     python benchmarks/search.py [--data-dir DIR] [--frames 35_01:1:358:4] [--emcee-frames 12]
-                                [--tables 1,2,3,4] [--devices 1,2]
+                                [--tables 1,2,3,4] [--devices 1,2] [--json FILE]
 """
 
 from __future__ import annotations
@@ -56,16 +56,41 @@ def stages(data_dir):
     print(f"{'total':<56}{total:>10.2f}")
 
 
-def throughput(model, trial):
+def throughput(model, trial, repeats=3):
+    """Table 2: the best of ``repeats`` timed searches per particle count (the
+    machine may be shared), and all of them; rows for the JSON."""
     from hgp_ppl.estimate import estimate, prepare
 
     print("\n2. APF search over the test frames, after compilation")
     print(f"{'particles':>10}{'layers':>8}{'frames/s':>12}{'evaluations/s':>16}{'optimistic mm':>15}")
+    rows = []
     for n in (50, 100, 200):
         prepared = prepare(model, "apf", particles=n, layers=10)
-        r = estimate(model, trial, seed=0, progress=False, prepared=prepared)
-        print(f"{n:>10}{10:>8}{len(trial) / r.seconds:>12.1f}{r.logdensity_evaluations / r.seconds:>16,.0f}"
-              f"{np.mean(r.optimistic_error_mm):>15.1f}")
+        estimate(model, trial, seed=0, progress=False, prepared=prepared)  # compiles
+        runs = [estimate(model, trial, seed=0, progress=False, prepared=prepared) for _ in range(repeats)]
+        secs = sorted(r.seconds + r.compile_seconds for r in runs)  # compiled already: every chunk is search
+        r = runs[0]
+        rows.append({"particles": n, "layers": 10, "devices": 1, "frames": len(trial),
+                     "evaluations": r.logdensity_evaluations, "seconds": secs,
+                     "optimistic_mm": float(np.mean(r.optimistic_error_mm))})
+        print(f"{n:>10}{10:>8}{len(trial) / secs[0]:>12.1f}{r.logdensity_evaluations / secs[0]:>16,.0f}"
+              f"{rows[-1]['optimistic_mm']:>15.1f}")
+    return rows
+
+
+def format_table(result: dict) -> str:
+    """The JSON of ``--json`` as a Markdown table: the best and slowest of the
+    timed runs of each row (a busy machine shows as a spread)."""
+    lines = ["| particles × layers | devices | frames/s | log-density evaluations/s |", "|---|---|---|---|"]
+    for r in result["rows"]:
+        best, worst = min(r["seconds"]), max(r["seconds"])
+        dev = "1" if r["devices"] == 1 else f"{r['devices']} host devices"
+        rate = (f"{r['evaluations'] / best:,.0f}" if worst <= best * 1.05
+                else f"{r['evaluations'] / worst:,.0f}–{r['evaluations'] / best:,.0f}")
+        fps = (f"{r['frames'] / best:.0f}" if worst <= best * 1.05
+               else f"{r['frames'] / worst:.0f}–{r['frames'] / best:.0f}")
+        lines.append(f"| {r['particles']} × {r['layers']} | {dev} | {fps} | {rate} |")
+    return "\n".join(lines)
 
 
 def apf_vs_emcee(model, trial):
@@ -99,7 +124,7 @@ def devices_worker(args):
     prepared = prepare(hg, "apf", particles=100, layers=10)
     estimate(hg, trial, seed=0, progress=False, prepared=prepared)  # compiles
     runs = [estimate(hg, trial, seed=0, progress=False, prepared=prepared) for _ in range(3)]
-    seconds = min(r.seconds + r.compile_seconds for r in runs)  # compiled already: every chunk is search
+    seconds = sorted(r.seconds + r.compile_seconds for r in runs)  # compiled already: every chunk is search
     r = runs[0]
     print(json.dumps({"devices": jax.device_count(), "kind": jax.devices()[0].device_kind,
                       "frames": len(trial), "seconds": seconds, "evaluations": r.logdensity_evaluations,
@@ -115,7 +140,7 @@ def over_devices(model, frames_spec, data_dir, counts):
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "hgplvm.npz")
         model.save(path)
-        first = None
+        first, rows = None, []
         for d in counts:
             flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={d}"
             cmd = [sys.executable, os.path.abspath(__file__), "--devices-worker", "--model", path,
@@ -126,9 +151,13 @@ def over_devices(model, frames_spec, data_dir, counts):
                 print(f"{d:>8}  failed: {done.stderr.strip().splitlines()[-1:]}")
                 continue
             r = json.loads(done.stdout.strip().splitlines()[-1])
-            first = first or r["seconds"]
-            print(f"{r['devices']:>8}{r['frames'] / r['seconds']:>12.1f}{r['evaluations'] / r['seconds']:>16,.0f}"
-                  f"{first / r['seconds']:>10.2f}{r['optimistic']:>15.2f}{r['expected']:>13.2f}")
+            best = r["seconds"][0]
+            first = first or best
+            print(f"{r['devices']:>8}{r['frames'] / best:>12.1f}{r['evaluations'] / best:>16,.0f}"
+                  f"{first / best:>10.2f}{r['optimistic']:>15.2f}{r['expected']:>13.2f}")
+            rows.append({"particles": 100, "layers": 10, "devices": r["devices"], "frames": r["frames"],
+                         "evaluations": r["evaluations"], "seconds": r["seconds"], "optimistic_mm": r["optimistic"]})
+    return rows
 
 
 def main(args):
@@ -145,15 +174,22 @@ def main(args):
     hg, _, trials, _ = trained_models(NOVEL_POSE, data_dir=args.data_dir, progress=False)
     name, frames = parse_trial_spec(args.frames)
     trial = load_trial(name, frames, skeleton=trials[0].skeleton, data_dir=args.data_dir)
+    rows = []
     if 2 in tables:
-        throughput(hg, trial)
+        rows += throughput(hg, trial)
     if 3 in tables:
         step = max(1, len(trial) // args.emcee_frames)
         short = load_trial(name, list(trial.frame_numbers[::step][: args.emcee_frames]),
                            skeleton=trials[0].skeleton, data_dir=args.data_dir)
         apf_vs_emcee(hg, short)
     if 4 in tables:
-        over_devices(hg, args.frames, args.data_dir, [int(d) for d in args.devices.split(",")])
+        rows += over_devices(hg, args.frames, args.data_dir, [int(d) for d in args.devices.split(",")])
+    if args.json and rows:
+        from hgp_ppl.experiments.report import machine
+
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump({"frames": args.frames, "rows": rows, "machine": machine()}, fh, indent=1)
+        print(f"\nwritten to {args.json}")
     return None
 
 
@@ -164,6 +200,7 @@ if __name__ == "__main__":
     p.add_argument("--emcee-frames", type=int, default=12)
     p.add_argument("--tables", default="1,2,3,4", help="which tables to print (comma-separated)")
     p.add_argument("--devices", default="1,2", help="host device counts of table 4 (comma-separated)")
+    p.add_argument("--json", help="write the rows of tables 2 and 4 to this file (docs/performance.md prints it)")
     p.add_argument("--devices-worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--model", help=argparse.SUPPRESS)
     main(p.parse_args())
