@@ -98,8 +98,9 @@ def main(argv=None) -> int:
     result = {"test": TEST, "seeds": args.seeds, "rows": rows, "machine": machine()}
     print(format_table(result))
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(result, fh, indent=1)
+        from hgp_ppl.files import write_json
+
+        write_json(args.json, result)
     return 0
 
 

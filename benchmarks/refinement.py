@@ -102,8 +102,9 @@ def main(argv=None) -> None:
         print(f"| {r['method']} | {cells} | {r['evaluations_per_frame']:.0f} ({r['refine_evaluations_per_frame']:.0f})"
               f" | {r['refine_seconds']:.1f} / {r['refine_compile_seconds']:.1f} |")
     if args.json:
-        with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump(rows, fh, indent=1)
+        from hgp_ppl.files import write_json
+
+        write_json(args.json, rows)
 
 
 if __name__ == "__main__":

@@ -186,9 +186,9 @@ def main(args):
         rows += over_devices(hg, args.frames, args.data_dir, [int(d) for d in args.devices.split(",")])
     if args.json and rows:
         from hgp_ppl.experiments.report import machine
+        from hgp_ppl.files import write_json
 
-        with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump({"frames": args.frames, "rows": rows, "machine": machine()}, fh, indent=1)
+        write_json(args.json, {"frames": args.frames, "rows": rows, "machine": machine()})
         print(f"\nwritten to {args.json}")
     return None
 

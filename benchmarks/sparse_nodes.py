@@ -50,8 +50,9 @@ def main(argv=None) -> int:
               "machine": machine()}
     print(format_table(result))
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(result, fh, indent=1)
+        from hgp_ppl.files import write_json
+
+        write_json(args.json, result)
     return 0
 
 

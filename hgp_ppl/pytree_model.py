@@ -88,7 +88,7 @@ class PyTreeModel:
             if k < MARKER_BLOCK:  # padded with copies of the last pose, dropped again
                 block = jnp.concatenate([block, jnp.broadcast_to(block[-1:], (MARKER_BLOCK - k, block.shape[1]))])
             blocks.append(np.asarray(_markers_batch(self, block))[:k])
-        out = np.concatenate(blocks) if len(blocks) > 1 else blocks[0]
+        out = np.concatenate(blocks)
         return jnp.asarray(out.reshape(poses.shape[:-1] + out.shape[-2:]))
 
     def markers(self, pose):

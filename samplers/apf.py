@@ -523,8 +523,7 @@ def run(kernel: Kernel, model, rng_key, observation, blocked=None) -> base.Resul
     state = init(k0, model, observation, cfg)
     h = base.as_hierarchy(model)
     names = h.nodes
-    per_layer = jax.random.split(k1, R - 1) if R > 1 else k1[None]
-    per_layer = jnp.concatenate([per_layer, per_layer[-1:]]) if R > 1 else per_layer  # the last layer draws nothing
+    per_layer = jnp.concatenate([jax.random.split(k1, R - 1), k1[None]])  # the last layer draws nothing
     keys = jax.vmap(lambda k: layer_keys(h, k, N))(per_layer)
     noise_dtype = jnp.asarray(cfg.noise_variances()).dtype
     if blocked is None:
