@@ -106,14 +106,14 @@ def main(argv=None) -> int:
 
 def format_table(result) -> str:
     """The benchmark's Markdown table (docs/sparse-gp.md prints it from the JSON)."""
+    from hgp_ppl.experiments.published import mean_sd
+    from hgp_ppl.experiments.runner import ERRORS
+
     lines = [("| model | frames | compile (s) | fit (s) | optimistic (mm) | weighted (mm) | expected (mm) | "
               "search per seed (s) |"), "|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         lines.append(f"| {r['model']} | {r['frames']} | {r['compile_seconds']:.1f} | {r['fit_seconds']:.1f} | "
-                     f"{r['optimistic_error_mm']:.1f} ± {r['optimistic_error_mm_sd']:.1f} | "
-                     f"{r['weighted_error_mm']:.1f} ± {r['weighted_error_mm_sd']:.1f} | "
-                     f"{r['expected_error_mm']:.1f} ± {r['expected_error_mm_sd']:.1f} | "
-                     f"{r['search_seconds']:.1f} |")
+                     + " | ".join(mean_sd(r, e) for e in ERRORS) + f" | {r['search_seconds']:.1f} |")
     return "\n".join(lines)
 
 

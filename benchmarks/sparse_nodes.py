@@ -58,15 +58,16 @@ def main(argv=None) -> int:
 
 def format_table(result) -> str:
     """The Markdown table docs/sparse-gp.md prints from the JSON."""
+    from hgp_ppl.experiments.published import mean_sd
+    from hgp_ppl.experiments.runner import ERRORS
+
     full = next(r for r in result["rows"] if r["inducing"] == 0)
     lines = ["| nodes | optimistic (mm) | weighted (mm) | expected (mm) | optimistic − full (mm) |",
              "|---|---|---|---|---|"]
     for r in result["rows"]:
         name = "full GPs" if r["inducing"] == 0 else f"M = {r['inducing']}, {r['approximation']}"
-        lines.append(f"| {name} | {r['optimistic_error_mm']:.1f} ± {r['optimistic_error_mm_sd']:.1f} | "
-                     f"{r['weighted_error_mm']:.1f} ± {r['weighted_error_mm_sd']:.1f} | "
-                     f"{r['expected_error_mm']:.1f} ± {r['expected_error_mm_sd']:.1f} | "
-                     f"{r['optimistic_error_mm'] - full['optimistic_error_mm']:+.1f} |")
+        lines.append(f"| {name} | " + " | ".join(mean_sd(r, e) for e in ERRORS)
+                     + f" | {r['optimistic_error_mm'] - full['optimistic_error_mm']:+.1f} |")
     return "\n".join(lines)
 
 

@@ -57,7 +57,7 @@ import numpy as np
 from .. import __version__
 from ..errors import DataError, ParseError
 from ..state import FitConfig
-from .published import machine_text
+from .published import machine_text, mean_sd
 from .runner import ERRORS, StageTimes
 
 #: The default pool: 20 training and 10 validation frames each, on skeleton 35.
@@ -619,8 +619,7 @@ def docs_block(result: dict) -> str:
               ("| held out | optimistic (mm) | weighted (mm) | expected pose (mm) | nearest training frame (mm) "
                "| nearest frame per leaf (mm) |"), "|---|---|---|---|---|---|"]
     for h in result["held_out"]:
-        lines.append(f"| {_short(h['spec'], result)} | " + " | ".join(
-            f"{h[e]:.1f} ± {h[e + '_sd']:.1f}" for e in ERRORS)
+        lines.append(f"| {_short(h['spec'], result)} | " + " | ".join(mean_sd(h, e) for e in ERRORS)
             + f" | {h['nearest_frame_mm']:.1f} | {h['nearest_frame_per_leaf_mm']:.1f} |")
     lines += ["", "### Greedy basis selection", "",
               ("Validation error: the mean optimistic error over the validation frames of every pool activity "

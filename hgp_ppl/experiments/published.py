@@ -46,7 +46,7 @@ def load_results(folder: str | Path = RESULTS) -> dict:
     return out
 
 
-def _pm(method: dict, key: str) -> str:
+def mean_sd(method: dict, key: str) -> str:
     return f"{method[key]:.1f} ± {method[key + '_sd']:.1f}"
 
 
@@ -68,16 +68,16 @@ def results_table(results: dict) -> str:
         "| experiment | command | H-GPLVM + APF | baseline | paper |",
         "|---|---|---|---|---|",
         (f"| §5.1 novel poses, 3D (optimistic / weighted, mm) | `hgp-ppl reproduce novel-pose` | "
-        f"{_pm(nm['hgplvm_apf'], 'optimistic_error_mm')} / {_pm(nm['hgplvm_apf'], 'weighted_error_mm')} | "
-        f"GPDM {_pm(nm['gpdm_apf'], 'optimistic_error_mm')} / {_pm(nm['gpdm_apf'], 'weighted_error_mm')} | "
+        f"{mean_sd(nm['hgplvm_apf'], 'optimistic_error_mm')} / {mean_sd(nm['hgplvm_apf'], 'weighted_error_mm')} | "
+        f"GPDM {mean_sd(nm['gpdm_apf'], 'optimistic_error_mm')} / {mean_sd(nm['gpdm_apf'], 'weighted_error_mm')} | "
         f"{paper_cell} |"),
         (f"| §5.2 walking whilst waving, 9 points in 2D (3D optimistic / expected, mm) | "
-        f"`hgp-ppl reproduce combined-pose` | {_pm(cm['hgplvm_apf'], 'optimistic_error_mm')} / "
-        f"{_pm(cm['hgplvm_apf'], 'expected_error_mm')} | GPDM {_pm(cm['gpdm_apf'], 'optimistic_error_mm')} / "
-        f"{_pm(cm['gpdm_apf'], 'expected_error_mm')} | pictures only |"),
+        f"`hgp-ppl reproduce combined-pose` | {mean_sd(cm['hgplvm_apf'], 'optimistic_error_mm')} / "
+        f"{mean_sd(cm['hgplvm_apf'], 'expected_error_mm')} | GPDM {mean_sd(cm['gpdm_apf'], 'optimistic_error_mm')} / "
+        f"{mean_sd(cm['gpdm_apf'], 'expected_error_mm')} | pictures only |"),
         (f"| §5.3 occluded right arm in 2D (right-arm 3D expected, mm) | `hgp-ppl reproduce occlusion` | "
-        f"{_pm(om['hgplvm_apf']['parts'][arm], 'expected_error_mm')} (stop at upper body) | "
-        f"{_pm(om['hgplvm_apf_flat']['parts'][arm], 'expected_error_mm')} (full back-off) | pictures only |"),
+        f"{mean_sd(om['hgplvm_apf']['parts'][arm], 'expected_error_mm')} (stop at upper body) | "
+        f"{mean_sd(om['hgplvm_apf_flat']['parts'][arm], 'expected_error_mm')} (full back-off) | pictures only |"),
     ]
     machines = {json.dumps(r.get("machine"), sort_keys=True) for r in results.values()}
     where = machine_text(next(iter(results.values()))) if len(machines) == 1 else "several machines (see the JSON files)"
@@ -122,7 +122,7 @@ def page_block(name: str, result: dict) -> str:
              f"{k * len(seeds)} runs. 3D marker error (all 15 markers, zero root):"), "", head,
              "|---|---|---|---|" + ("---|" if paper else "")]
     for key, r in methods.items():
-        row = f"| {labels.get(key, key)} | " + " | ".join(_pm(r, e) for e in ERRS) + " |"
+        row = f"| {labels.get(key, key)} | " + " | ".join(mean_sd(r, e) for e in ERRS) + " |"
         if paper:
             row += (f" {paper[key]['optimistic_error_mm']:.1f} / {paper[key]['weighted_error_mm']:.1f} |"
                     if key in paper else " – |")
